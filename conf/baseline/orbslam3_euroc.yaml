@@ -1,0 +1,12 @@
+# Import an ORB-SLAM3 EuRoC-style trajectory (f_<name>.txt / kf_<name>.txt, nanosecond timestamps).
+# baseline=orbslam3_euroc baseline.path=/path/to/f_dataset-MH01_mono.txt
+name: orbslam3_euroc
+kind: import
+format: orbslam3_euroc
+path: ???
+options:
+  # inertial runs (IMU_MONOCULAR, IMU_STEREO, IMU_RGBD) write the IMU body pose: give T_bc (4x4, the
+  # camera pose in the body frame, as in EuRoC's cam0/sensor.yaml) to get camera poses; null = camera poses
+  body_to_camera: null
+  # kf_*.txt of non-inertial runs from ORB-SLAM3 before v1.0 hold R_cw with the camera centre: set true
+  legacy_keyframe_rotation: false
