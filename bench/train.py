@@ -180,6 +180,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             "preprocess": {**asdict(preprocess), "image_size": list(preprocess.image_size)},
             "method": str(value(cfg, "method")),
             "dataset_digest": digest,
+            "window": window,
         }
         result = train(model, train_data, val_data, mean, config, extra_state=extra, callbacks=MlflowEpochLogger())
         log_result(result, mean)

@@ -86,6 +86,16 @@ def chain_relative_poses(first_pose_wc: FloatArray, relatives: FloatArray) -> Fl
     return trajectory
 
 
+def mean_relative_pose(targets: FloatArray) -> FloatArray:
+    """Mean of (M, 7) relative poses [t, q x,y,z,w]: the mean translation and the normalised mean of the
+    canonicalised quaternions (a good rotation average for the small, clustered rotations of one frame step)."""
+    t = np.asarray(targets, dtype=np.float64).reshape(-1, 7)
+    if len(t) == 0:
+        raise ValueError("mean_relative_pose needs at least one relative pose")
+    q = canonicalize_quaternions(t[:, 3:]).mean(axis=0)
+    return np.concatenate([t[:, :3].mean(axis=0), q / max(np.linalg.norm(q), 1e-12)])
+
+
 def rotation_angles_deg(rotations: FloatArray) -> FloatArray:
     """Rotation angle in degrees of each (..., 3, 3) rotation matrix."""
     r = np.asarray(rotations, dtype=np.float64)

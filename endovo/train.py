@@ -30,6 +30,7 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset, Subset
 from tqdm import tqdm
 
+from endovo.geometry import mean_relative_pose
 from endovo.models.loss import pose_loss
 from endovo.preprocess import network_input
 
@@ -154,15 +155,8 @@ def set_determinism(seed: int, deterministic: bool) -> None:
 def mean_motion(dataset: Dataset) -> torch.Tensor:
     """The training set's mean relative pose (7,): mean translation and normalised mean canonical quaternion."""
     loader = DataLoader(dataset, batch_size=64, shuffle=False, generator=_private_generator())
-    total = torch.zeros(7, dtype=torch.float64)
-    count = 0
-    for batch in loader:
-        target = batch["relative_pose"].reshape(-1, 7).double()
-        total += target.sum(dim=0)
-        count += target.shape[0]
-    mean = total / max(count, 1)
-    mean[3:] = mean[3:] / mean[3:].norm().clamp_min(1e-12)
-    return mean.float()
+    targets = [batch["relative_pose"].reshape(-1, 7).double().numpy() for batch in loader]
+    return torch.from_numpy(mean_relative_pose(np.concatenate(targets))).float()
 
 
 def _private_generator() -> torch.Generator:

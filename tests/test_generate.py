@@ -192,12 +192,12 @@ def test_paper_profile_has_the_papers_frame_counts_at_native_resolution() -> Non
         assert (s.camera.width, s.camera.height) == NATIVE_SIZES[s.camera_preset]
 
 
-def test_cpu_profile_plans_three_train_and_two_test_stomachs() -> None:
+def test_cpu_profile_plans_six_train_and_two_test_stomachs() -> None:
     specs = specs_for(["profile=cpu"])
     ex_vivo = [s for s in specs if s.dataset == "cpu/ex_vivo"]
     assert len({s.organ_index for s in ex_vivo if s.split == "test"}) == 2
-    assert len({s.organ_index for s in ex_vivo if s.split != "test"}) == 3
-    assert sum(s.num_frames for s in ex_vivo) == 5 * 4 * 450
+    assert len({s.organ_index for s in ex_vivo if s.split != "test"}) == 6
+    assert sum(s.num_frames for s in ex_vivo) == 8 * 4 * 900
 
 
 def test_shrinking_overrides_compose() -> None:

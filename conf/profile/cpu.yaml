@@ -4,9 +4,9 @@ render_width: 128
 texture_width: 1024
 val_fraction: 0.17
 ex_vivo:
-  train_organs: 3
+  train_organs: 6
   test_organs: 2
-  frames_per_pair: 450
+  frames_per_pair: 900
 phantom:
   organs: 1
   frames_per_pair: 1200
@@ -20,3 +20,5 @@ train:
   val_windows: 160
   patience: 6
   sfs_iterations: 5
+evaluation:               # endovo-evaluate at this profile
+  lengths_mm: [5, 10, 20, 40, 80]   # RPE path lengths (whole mm): the paper's error-vs-length curves

@@ -20,3 +20,5 @@ train:
   val_windows: null
   patience: 20
   sfs_iterations: 5
+evaluation:               # endovo-evaluate at this profile
+  lengths_mm: [10, 20, 50, 100, 200, 400]   # RPE path lengths (whole mm): the paper's error-vs-length curves

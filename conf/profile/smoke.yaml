@@ -20,3 +20,5 @@ train:                    # endovo-train at this profile
   val_windows: 16
   patience: 5
   sfs_iterations: 5
+evaluation:               # endovo-evaluate at this profile
+  lengths_mm: [1, 2, 4]   # RPE path lengths (whole mm): the paper's error-vs-length curves

@@ -1,0 +1,450 @@
+"""endovo-evaluate: score every method on the same test sequences and track the results in MLflow.
+
+    endovo-evaluate profile=cpu                      # all methods of conf/evaluate.yaml
+    endovo-evaluate profile=smoke run_methods=[zero_motion,realEndoVO]
+
+Methods (conf/evaluate.yaml, `methods`): `learned` (a model trained by endovo-train: the newest FINISHED
+training run of its experiment and profile in MLflow, or an explicit `checkpoint`), `trivial` (zero_motion,
+constant_velocity), `slam` (live ORB-SLAM3) and `import` (a folder of trajectory files from another system).
+Every method gets one MLflow run in the study's experiment, with the layout bench/report.py reads (README).
+A method whose evaluation already finished with the same inputs is skipped, so an interrupted run resumes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import sys
+import tempfile
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import hydra
+import mlflow
+import numpy as np
+import pandas as pd
+import torch
+from hydra.utils import instantiate
+from mlflow.tracking import MlflowClient
+from omegaconf import DictConfig
+from tqdm import tqdm
+
+from baselines.importers import check_timestamps_match, load_trajectory
+from baselines.orbslam3.baseline import ConfigValueError, OrbSlam3Baseline
+from baselines.trivial import TRIVIAL_METHODS, mean_training_motion, trivial_relative_poses
+from bench.config import ConfigError, value
+from bench.generate import generate_simulated
+from bench.paths import CONFIG_DIR, PROJECT_ROOT, resolve_path
+from bench.tracking import ensure_experiment, standard_tags, tracked_run, tracking_uri
+from bench.train import dataset_digest
+from endovo.data.errors import DatasetError
+from endovo.data.format import list_sequences, read_meta, read_sequence
+from endovo.data.torch_dataset import relative_pose_targets
+from endovo.evaluate import ALIGNMENTS, EvaluationError, EvaluationResult, evaluate, results_to_frame
+from endovo.predict import predict_relative_poses, trajectory_from_relatives
+from endovo.preprocess import PreprocessConfig, RGBDWindows
+from endovo.train import load_checkpoint
+from endovo.trajectory import Trajectory
+
+KINDS = ("learned", "trivial", "slam", "import")
+EVALUATION_VERSION = 1  # part of every evaluation key: bump when scoring changes
+
+
+@dataclass
+class TestSequence:
+    """A test sequence with what the evaluation needs of it."""
+
+    path: Path
+    name: str
+    trajectory_class: str | None
+    camera: str | None
+    ground_truth: Trajectory
+    num_frames: int
+
+
+@dataclass
+class MethodOutput:
+    """What a method produced on every test sequence: trajectories, per-frame time, and per-sequence errors."""
+
+    trajectories: dict[str, Trajectory] = field(default_factory=dict)
+    seconds_per_frame: dict[str, float] = field(default_factory=dict)
+    errors: dict[str, str] = field(default_factory=dict)
+    stats: dict[str, dict[str, Any]] = field(default_factory=dict)
+    tags: dict[str, str] = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------------------------------- inputs
+
+
+def split_dirs(cfg: DictConfig, data_root: Path, key: str, allow_test: bool) -> list[Path]:
+    """Sequence folders of the `<dataset>/<split>` entries at `key` (test splits only where allowed)."""
+    entries = value(cfg, key)
+    if not isinstance(entries, list) or not entries:
+        raise ConfigError(f"config key {key}: expected a non-empty list of <dataset>/<split>, got {entries!r}")
+    folders: list[Path] = []
+    for entry in entries:
+        parts = str(entry).split("/")
+        if len(parts) != 2:
+            raise ConfigError(f"config key {key}: {entry!r} is not <dataset>/<split>")
+        if parts[1] == "test" and not allow_test:
+            raise ConfigError(f"config key {key}: {entry!r} is a test split; baselines never learn from test organs")
+        split_dir = data_root / str(value(cfg, "profile.name")) / parts[0] / parts[1]
+        found = list_sequences(split_dir)
+        if not found:
+            raise DatasetError(split_dir, f"no complete sequences (config key {key}); run endovo-generate for this profile")
+        folders += found
+    return folders
+
+
+def load_test_sequences(folders: list[Path]) -> list[TestSequence]:
+    out = []
+    for folder in folders:
+        sequence = read_sequence(folder)
+        meta = sequence.meta or read_meta(folder) or {}
+        out.append(
+            TestSequence(
+                path=folder,
+                name=folder.name,
+                trajectory_class=meta.get("trajectory_class"),
+                camera=(meta.get("camera") or {}).get("name") if isinstance(meta.get("camera"), dict) else sequence.camera.name,
+                ground_truth=Trajectory(sequence.timestamps, sequence.poses_wc, {"source": str(folder / "groundtruth.txt")}),
+                num_frames=len(sequence),
+            )
+        )
+    return out
+
+
+def method_specs(cfg: DictConfig) -> dict[str, dict[str, Any]]:
+    """The methods to run (`run_methods`, default all of `methods`), validated."""
+    methods = value(cfg, "methods")
+    if not isinstance(methods, dict) or not methods:
+        raise ConfigError("config key methods: expected a mapping of method name -> spec")
+    selected = value(cfg, "run_methods") or list(methods)
+    unknown = [m for m in selected if m not in methods]
+    if unknown:
+        raise ConfigError(f"config key run_methods: unknown method(s) {unknown}; known: {sorted(methods)}")
+    specs = {}
+    for name in selected:
+        spec = dict(methods[name])
+        kind = spec.get("kind")
+        if kind not in KINDS:
+            raise ConfigError(f"config key methods.{name}.kind: expected one of {KINDS}, got {kind!r}")
+        alignment = spec.get("alignment", "sim3" if kind in ("slam", "import") else "none")
+        if alignment not in ALIGNMENTS:
+            raise ConfigError(f"config key methods.{name}.alignment: expected one of {ALIGNMENTS}, got {alignment!r}")
+        spec["alignment"] = alignment
+        specs[name] = spec
+    return specs
+
+
+# ---------------------------------------------------------------------------------------------- methods
+
+
+def find_training_run(uri: str, experiment: str, profile: str) -> mlflow.entities.Run:
+    """The newest FINISHED training run of `experiment` at `profile` (the one `make reproduce` just trained)."""
+    client = MlflowClient(uri)
+    found = client.get_experiment_by_name(experiment)
+    if found is None:
+        raise ConfigError(f"no MLflow experiment {experiment!r} at {uri}: train it first (endovo-train experiment={experiment})")
+    runs = client.search_runs(
+        [found.experiment_id],
+        filter_string=f"attributes.status = 'FINISHED' and tags.profile = '{profile}'",
+        order_by=["attributes.start_time DESC"],
+        max_results=1,
+    )
+    if not runs:
+        raise ConfigError(f"no FINISHED {experiment!r} training run at profile {profile!r} in {uri}: train it first")
+    return runs[0]
+
+
+def learned_checkpoint(spec: dict[str, Any], name: str, uri: str, profile: str, work_dir: Path) -> tuple[Path, str | None]:
+    """(local best checkpoint, training run id or None) of a learned method."""
+    if spec.get("checkpoint"):
+        path = resolve_path(str(spec["checkpoint"]))
+        if not path.is_file():
+            raise ConfigError(f"config key methods.{name}.checkpoint: {path} does not exist")
+        return path, None
+    experiment = spec.get("experiment")
+    if not experiment:
+        raise ConfigError(f"config key methods.{name}: a learned method needs `experiment` or `checkpoint`")
+    run = find_training_run(uri, str(experiment), profile)
+    target = work_dir / "training" / run.info.run_id
+    target.mkdir(parents=True, exist_ok=True)
+    local = mlflow.artifacts.download_artifacts(run_id=run.info.run_id, artifact_path="checkpoints/best.pt",
+                                                dst_path=str(target), tracking_uri=uri)
+    return Path(local), run.info.run_id
+
+
+def load_model(checkpoint_path: Path) -> tuple[torch.nn.Module, dict[str, Any]]:
+    """Rebuild a trained model from its checkpoint alone (weights_only: nothing is unpickled)."""
+    state = load_checkpoint(checkpoint_path)
+    extra = state.get("extra") or {}
+    if "model_config" not in extra or "preprocess" not in extra:
+        raise DatasetError(checkpoint_path, "checkpoint has no model/preprocess configuration (not written by endovo-train)")
+    model = instantiate(extra["model_config"], _convert_="all")
+    model.load_state_dict(state["model"])
+    return model, state
+
+
+def run_learned(spec: dict[str, Any], name: str, tests: list[TestSequence], uri: str, profile: str,
+                cache_dir: Path, work_dir: Path) -> MethodOutput:
+    checkpoint, training_run = learned_checkpoint(spec, name, uri, profile, work_dir)
+    model, state = load_model(checkpoint)
+    pre = state["extra"]["preprocess"]
+    preprocess = PreprocessConfig(image_size=tuple(pre["image_size"]), sfs_iterations=int(pre["sfs_iterations"]),
+                                  sfs_slant_deg=float(pre.get("sfs_slant_deg", 0.0)), sfs_tilt_deg=float(pre.get("sfs_tilt_deg", 0.0)))
+    reset = spec.get("lstm_reset", "window")
+    reset_every = int(state["extra"].get("window", 0) or 0) - 1 if reset == "window" else (None if reset in (None, "never") else int(reset))
+    if reset == "window" and (reset_every is None or reset_every < 1):
+        reset_every = None
+    frames = RGBDWindows([t.path for t in tests], preprocess, window=2, stride=1, cache_dir=cache_dir, progress=False)
+    output = MethodOutput(tags={"checkpoint": str(checkpoint), **({"training_run_id": training_run} if training_run else {})})
+    output.tags["lstm_reset_every"] = str(reset_every)
+    for index, test in enumerate(tqdm(tests, desc=f"{name}", unit="seq", leave=False)):
+        prediction = predict_relative_poses(model, np.asarray(frames.rgbd(index)), state["mean"],
+                                            float(state["translation_scale"]), reset_every=reset_every)
+        gt = test.ground_truth
+        output.trajectories[test.name] = trajectory_from_relatives(gt.timestamps, gt.poses_wc[0], prediction.relative_poses)
+        output.seconds_per_frame[test.name] = prediction.seconds_per_frame
+    return output
+
+
+def run_trivial(spec: dict[str, Any], name: str, tests: list[TestSequence], train_dirs: list[Path]) -> MethodOutput:
+    method = spec.get("method", name)
+    if method not in TRIVIAL_METHODS:
+        raise ConfigError(f"config key methods.{name}.method: expected one of {TRIVIAL_METHODS}, got {method!r}")
+    mean = None
+    if method == "constant_velocity":
+        mean = mean_training_motion(relative_pose_targets(read_sequence(d).poses_wc) for d in train_dirs)
+    output = MethodOutput()
+    for test in tests:
+        gt = test.ground_truth
+        relatives = trivial_relative_poses(method, test.num_frames, mean)
+        output.trajectories[test.name] = trajectory_from_relatives(gt.timestamps, gt.poses_wc[0], relatives)
+        output.seconds_per_frame[test.name] = 0.0
+    return output
+
+
+def run_slam(spec: dict[str, Any], name: str, tests: list[TestSequence], train_dirs: list[Path],
+             cache_dir: Path, work_dir: Path) -> MethodOutput:
+    try:
+        baseline = OrbSlam3Baseline.from_config(dict(spec.get("baseline") or {}))
+        vocabulary = baseline.prepare_vocabulary(train_dirs, cache_dir / "orbslam3")
+    except ConfigValueError as exc:
+        raise ConfigError(f"config key methods.{name}.{exc}") from None
+    output = MethodOutput(tags={"vocabulary": str(vocabulary)})
+    for test in tqdm(tests, desc=name, unit="seq", leave=False):
+        result = baseline.run(test.path, work_dir / name / test.name, vocabulary)
+        output.stats[test.name] = dict(result.stats)
+        if not result.ok:
+            output.errors[test.name] = str(result.error)
+            print(f"endovo-evaluate: {name} on {test.name}: {result.error}", file=sys.stderr)
+            continue
+        if len(result.trajectory) > 0:
+            output.trajectories[test.name] = result.trajectory
+        seconds = result.stats.get("seconds_per_frame")
+        if seconds is not None:
+            output.seconds_per_frame[test.name] = float(seconds)
+    return output
+
+
+def run_import(spec: dict[str, Any], name: str, tests: list[TestSequence]) -> MethodOutput:
+    folder = spec.get("path")
+    if not folder:
+        raise ConfigError(f"config key methods.{name}.path: the folder of trajectory files is not set")
+    folder = resolve_path(str(folder))
+    pattern = str(spec.get("pattern", "{sequence}.txt"))
+    options = dict(spec.get("options") or {})
+    output = MethodOutput(tags={"import_path": str(folder), "format": str(spec.get("format"))})
+    for test in tests:
+        path = folder / pattern.format(sequence=test.name)
+        if not path.is_file():
+            output.errors[test.name] = f"{path}: no trajectory file for this sequence"
+            continue
+        trajectory = load_trajectory(str(spec.get("format")), path, **options)
+        check_timestamps_match(trajectory, test.ground_truth.timestamps, path)
+        output.trajectories[test.name] = trajectory
+    return output
+
+
+# ---------------------------------------------------------------------------------------------- scoring
+
+
+def failure_rows(method: str, test: TestSequence, alignment: str, estimated: int) -> pd.DataFrame:
+    """A sequence the method gave no usable trajectory for: counted with coverage 0, errors missing (NaN)."""
+    rows = [
+        (method, test.name, test.trajectory_class, test.camera, alignment, "coverage", math.nan, 0.0, "fraction"),
+        (method, test.name, test.trajectory_class, test.camera, alignment, "gt_frames", math.nan, float(test.num_frames), "frames"),
+        (method, test.name, test.trajectory_class, test.camera, alignment, "estimated_frames", math.nan, float(estimated), "frames"),
+        (method, test.name, test.trajectory_class, test.camera, alignment, "ate_rmse", math.nan, math.nan, "mm"),
+    ]
+    return pd.DataFrame(rows, columns=["method", "sequence", "trajectory_class", "camera", "alignment", "metric",
+                                       "length_mm", "value", "unit"])
+
+
+def score_method(name: str, output: MethodOutput, tests: list[TestSequence], alignments: list[str],
+                 lengths_mm: list[float]) -> tuple[pd.DataFrame, dict[str, str]]:
+    """Every (sequence, alignment) scored through endovo.evaluate; failures become coverage-0 rows."""
+    frames: list[pd.DataFrame] = []
+    errors = dict(output.errors)
+    for test in tests:
+        estimate = output.trajectories.get(test.name)
+        for alignment in alignments:
+            if estimate is None:
+                frames.append(failure_rows(name, test, alignment, 0))
+                continue
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")  # lengths beyond the path: NaN with a note, reported as missing
+                    result: EvaluationResult = evaluate(
+                        test.ground_truth, estimate, method=name, lengths_mm=lengths_mm, alignment=alignment,
+                        sequence=test.name, trajectory_class=test.trajectory_class, camera=test.camera,
+                        seconds_per_frame=output.seconds_per_frame.get(test.name),
+                    )
+                frames.append(results_to_frame([result]))
+            except EvaluationError as exc:
+                errors[f"{test.name} ({alignment})"] = str(exc)
+                frames.append(failure_rows(name, test, alignment, len(estimate)))
+    return pd.concat(frames, ignore_index=True), errors
+
+
+def summary_metrics(frame: pd.DataFrame, alignment: str) -> tuple[dict[str, float], dict[str, dict[int, float]]]:
+    """Means over sequences for MLflow: scalar metrics and the RPE curves keyed by integer length in mm."""
+    primary = frame[frame["alignment"] == alignment]
+
+    def mean_of(metric: str) -> float:
+        values = primary.loc[primary["metric"] == metric, "value"].astype(float)
+        return float(values.mean()) if values.notna().any() else math.nan
+
+    scalars = {
+        "eval/ate_rmse_mm": mean_of("ate_rmse"),
+        "eval/coverage": mean_of("coverage"),
+        "eval/time_per_frame_ms": mean_of("time_per_frame") * 1000.0,
+    }
+    for other in ALIGNMENTS:
+        part = frame[(frame["alignment"] == other) & (frame["metric"] == "ate_rmse")]["value"].astype(float)
+        if part.notna().any():
+            scalars[f"eval/ate_{other}_rmse_mm"] = float(part.mean())
+    scalars["eval/sequences_failed"] = float(
+        primary[(primary["metric"] == "coverage")]["value"].astype(float).eq(0.0).sum()
+    )
+    curves: dict[str, dict[int, float]] = {}
+    for metric, key in (("rpe_t_rmse", "eval/rpe_t_rmse_mm"), ("rpe_r_rmse", "eval/rpe_r_rmse_deg")):
+        rows = primary[primary["metric"] == metric]
+        curves[key] = {int(round(length)): float(v) for length, v in rows.groupby("length_mm")["value"].mean().items()
+                       if not math.isnan(v)}
+    return {k: v for k, v in scalars.items() if not math.isnan(v)}, curves
+
+
+def evaluation_key(name: str, spec: dict[str, Any], extra: dict[str, Any]) -> str:
+    payload = {"method": name, "spec": spec, "version": EVALUATION_VERSION, **extra}
+    return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def finished_evaluation(uri: str, study: str, key: str) -> str | None:
+    """The run id of a FINISHED evaluation with this key in the study, if there is one."""
+    client = MlflowClient(uri)
+    experiment = client.get_experiment_by_name(study)
+    if experiment is None:
+        return None
+    runs = client.search_runs([experiment.experiment_id],
+                              filter_string=f"attributes.status = 'FINISHED' and tags.eval_key = '{key}'", max_results=1)
+    return runs[0].info.run_id if runs else None
+
+
+def log_method(frame: pd.DataFrame, output: MethodOutput, errors: dict[str, str], tests: list[TestSequence],
+               alignment: str) -> None:
+    scalars, curves = summary_metrics(frame, alignment)
+    mlflow.log_metrics(scalars)
+    for key, curve in curves.items():
+        for length, v in sorted(curve.items()):
+            mlflow.log_metric(key, v, step=length)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp_path = Path(tmp)
+        frame.to_csv(tmp_path / "metrics.csv", index=False)
+        mlflow.log_artifact(str(tmp_path / "metrics.csv"))
+        for folder in ("trajectories", "ground_truth"):
+            (tmp_path / folder).mkdir()
+        for test in tests:
+            test.ground_truth.to_tum(tmp_path / "ground_truth" / f"{test.name}.txt")
+            if test.name in output.trajectories:
+                output.trajectories[test.name].to_tum(tmp_path / "trajectories" / f"{test.name}.txt")
+        mlflow.log_artifacts(str(tmp_path / "ground_truth"), "ground_truth")
+        mlflow.log_artifacts(str(tmp_path / "trajectories"), "trajectories")
+    mlflow.log_dict({"errors": errors, "stats": output.stats}, "sequences.json")
+
+
+# ---------------------------------------------------------------------------------------------- entry
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    # a length beyond a short sequence's path is NaN and counted as missing in the report; one line per
+    # (method, sequence, length) on the console would bury the progress
+    logging.getLogger("endovo.evaluate").setLevel(logging.ERROR)
+    data_root = resolve_path(str(value(cfg, "data_root")))
+    profile = str(value(cfg, "profile.name"))
+    generate_simulated(cfg, data_root, seed_key="data_seed")  # cached: no work when the data exists
+    test_dirs = split_dirs(cfg, data_root, "test_data", allow_test=True)
+    train_dirs = split_dirs(cfg, data_root, "baseline_train_data", allow_test=False)
+    tests = load_test_sequences(test_dirs)
+    lengths = [float(x) for x in value(cfg, "lengths_mm")]
+    if not lengths or any(not (x > 0) or x != int(x) for x in lengths):
+        raise ConfigError(f"config key lengths_mm: expected positive whole millimetres, got {lengths}")
+    alignments_extra = list(value(cfg, "also_align") or [])
+    cache_dir = resolve_path(str(value(cfg, "cache_dir") or data_root / ".cache"))
+    study = str(value(cfg, "study"))
+    uri = tracking_uri(value(cfg, "tracking.uri"))
+    work_dir = resolve_path(str(value(cfg, "work_dir")))
+    test_digest = dataset_digest(test_dirs)
+    ensure_experiment(study, uri)
+    summary: dict[str, Any] = {"study": study, "tracking_uri": uri, "methods": {}}
+    for name, spec in method_specs(cfg).items():
+        training_run = None
+        if spec["kind"] == "learned" and not spec.get("checkpoint"):
+            training_run = find_training_run(uri, str(spec.get("experiment")), profile).info.run_id
+        alignments = [spec["alignment"]] + [a for a in alignments_extra if a != spec["alignment"]]
+        key = evaluation_key(name, spec, {"tests": test_digest, "lengths": lengths, "alignments": alignments,
+                                          "training_run": training_run, "train": dataset_digest(train_dirs)})
+        done = None if value(cfg, "force") else finished_evaluation(uri, study, key)
+        if done:
+            print(f"endovo-evaluate: {name}: already evaluated (run {done}), skipped")
+            summary["methods"][name] = {"run_id": done, "reused": True}
+            continue
+        tags = standard_tags(name, profile, test_digest)
+        tags.update(study=study, kind=spec["kind"], alignment=spec["alignment"], run_type="evaluation", eval_key=key)
+        with tracked_run(uri, study, name, tags) as active:
+            if spec["kind"] == "learned":
+                output = run_learned(spec, name, tests, uri, profile, cache_dir, work_dir)
+            elif spec["kind"] == "trivial":
+                output = run_trivial(spec, name, tests, train_dirs)
+            elif spec["kind"] == "slam":
+                output = run_slam(spec, name, tests, train_dirs, cache_dir, work_dir)
+            else:
+                output = run_import(spec, name, tests)
+            mlflow.set_tags(output.tags)
+            mlflow.log_params({"lengths_mm": ",".join(f"{x:g}" for x in lengths), "alignments": ",".join(alignments),
+                               "test_sequences": len(tests), "profile": profile})
+            frame, errors = score_method(name, output, tests, alignments, lengths)
+            log_method(frame, output, errors, tests, spec["alignment"])
+            scalars, _ = summary_metrics(frame, spec["alignment"])
+        summary["methods"][name] = {"run_id": active.info.run_id, **scalars}
+        print(f"endovo-evaluate: {name}: " + ", ".join(f"{k.split('/')[-1]} {v:.4g}" for k, v in scalars.items()))
+    return summary
+
+
+@hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name="evaluate")
+def main(cfg: DictConfig) -> None:
+    try:
+        summary = run(cfg)
+    except (ConfigError, DatasetError) as exc:
+        print(f"endovo-evaluate: error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    print(json.dumps(summary, indent=2, default=str))
+
+
+if __name__ == "__main__":
+    main()

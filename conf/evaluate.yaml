@@ -1,0 +1,41 @@
+# endovo-evaluate: score every method on the same test sequences; one MLflow run per method in the study.
+# endovo-evaluate profile=smoke run_methods=[zero_motion,realEndoVO]
+defaults:
+  - _self_
+  - profile: cpu
+  - data: sim
+  - baseline@orbslam3: orbslam3
+
+study: reproduce-${profile.name}   # the MLflow experiment of this evaluation (and of its report)
+data_seed: 0
+data_root: ${oc.env:ENDOVO_DATA,data}
+cache_dir: null                     # RGB-D caches and the ORB vocabulary; null = <data_root>/.cache
+work_dir: outputs/evaluate/${study} # downloaded checkpoints, ORB-SLAM3 per-sequence outputs
+workers: null
+progress: true
+force: false                        # re-evaluate even when a FINISHED evaluation with the same inputs exists
+
+test_data: [ex_vivo/test]           # the ex-vivo test organs, all four cameras and three trajectory classes
+baseline_train_data: [phantom/train, ex_vivo/train]  # constant_velocity's mean motion, ORB vocabulary frames
+lengths_mm: ${profile.evaluation.lengths_mm}
+also_align: [se3, sim3]             # ATE under these alignments too (the curves use each method's own)
+
+methods:
+  simEndoVO: {kind: learned, experiment: sim_endovo, checkpoint: null, lstm_reset: window}
+  realEndoVO: {kind: learned, experiment: real_endovo, checkpoint: null, lstm_reset: window}
+  GoogLeNet: {kind: learned, experiment: googlenet, checkpoint: null}
+  ResNet50: {kind: learned, experiment: resnet50, checkpoint: null}
+  ORB-SLAM3: {kind: slam, alignment: sim3, baseline: "${orbslam3}"}
+  zero_motion: {kind: trivial, method: zero_motion}
+  constant_velocity: {kind: trivial, method: constant_velocity}
+  # an imported SLAM output: +methods.LSD-SLAM='{kind: import, format: lsd_slam_tum, path: /runs/lsd, pattern: "{sequence}.txt"}'
+run_methods: null                   # a subset of methods by name; null = all
+
+tracking:
+  uri: null                         # null = MLFLOW_TRACKING_URI, else sqlite:///<project root>/mlflow.db
+
+hydra:
+  run:
+    dir: ${project_root:}/outputs/evaluate/hydra/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false
