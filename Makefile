@@ -7,6 +7,9 @@ STAMP := $(VENV)/.setup-stamp
 PROFILE ?= cpu
 EXPERIMENT ?= real_endovo
 UI_PORT ?= 5000
+MLFLOW_HOST ?= 127.0.0.1
+MLFLOW_PORT ?= 5000
+MLFLOW_WORKERS ?= 2
 ARGS ?=
 
 .DEFAULT_GOAL := help
@@ -55,4 +58,21 @@ clean: ## Remove the virtual environment, caches and Hydra outputs (keeps ./data
 clean-data: ## Remove the generated data cache ./data
 	rm -rf data
 
-.PHONY: help setup test test-full generate train ui bench-train bench-latency bench-sim figures clean clean-data
+mlflow-server: $(STAMP) ## Team tracking server over ./mlflow.db + ./mlartifacts on MLFLOW_HOST:MLFLOW_PORT (127.0.0.1:5000); NO authentication
+	@echo "WARNING: the MLflow server has no authentication by default: anyone who can reach http://$(MLFLOW_HOST):$(MLFLOW_PORT) can read, change and delete every run." >&2
+	@echo "         It binds to $(MLFLOW_HOST); keep 127.0.0.1 (the default) unless a firewall or an authenticating proxy guards it. Other hosts: MLFLOW_HOST=0.0.0.0 ARGS='--allowed-hosts NAME'." >&2
+	@echo "         Jobs log to it with tracking.uri=http://$(MLFLOW_HOST):$(MLFLOW_PORT)" >&2
+	MLFLOW_DISABLE_TELEMETRY=true MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false $(BIN)/mlflow server \
+		--backend-store-uri sqlite:///$(CURDIR)/mlflow.db \
+		--artifacts-destination $(CURDIR)/mlartifacts --serve-artifacts \
+		--host $(MLFLOW_HOST) --port $(MLFLOW_PORT) --workers $(MLFLOW_WORKERS) $(ARGS)
+
+browser: ## Headless Chromium for the dashboard test (Debian's chromium via apt-get; skipped when already installed)
+	@if command -v chromium >/dev/null 2>&1; then \
+		echo "chromium already installed: $$(command -v chromium)"; \
+	else \
+		SUDO=$$([ "$$(id -u)" -eq 0 ] || echo sudo); \
+		$$SUDO apt-get update && $$SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y chromium; \
+	fi
+
+.PHONY: help setup test test-full generate train ui bench-train bench-latency bench-sim figures clean clean-data mlflow-server browser
