@@ -153,6 +153,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             "generated": len(report.generated),
             "skipped": len(report.skipped),
             "removed_partials": len(report.removed_partials),
+            "removed_stale": len(report.removed_stale),
             "frames": report.frames_rendered,
             "seconds": round(report.seconds, 1),
             "indexes": [str(p) for p in report.index_files],

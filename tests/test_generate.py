@@ -394,6 +394,19 @@ def test_changed_generation_parameter_regenerates_instead_of_reusing(change: str
     assert not partial_dirs(tmp_path) and not list(tmp_path.rglob(".*.old-*"))
 
 
+def test_a_changed_organ_split_removes_the_old_plans_sequences(tmp_path: Path) -> None:
+    """Organ 0 moves from training to test: its old training folders must go, or they would stay listed as
+    training data next to the same organ's test sequences."""
+    base = [*ONE_ORGAN, f"data_root={tmp_path}"]
+    run(compose_config("generate", base))
+    old_dirs = [tmp_path / "smoke" / "ex_vivo" / split for split in ("train", "val")]
+    assert sum(len(list(d.iterdir())) for d in old_dirs) == 3
+    moved = run(compose_config("generate", [*base, "profile.ex_vivo.train_organs=0", "profile.ex_vivo.test_organs=1"]))
+    assert moved["removed_stale"] == 3 and moved["generated"] == 3
+    assert not any(any(d.iterdir()) for d in old_dirs)
+    assert len(list((tmp_path / "smoke" / "ex_vivo" / "test").iterdir())) == 3
+
+
 # -------------------------------------------------------------------------------------------------- bad input
 
 

@@ -27,6 +27,7 @@ from endovo.data.format import PARTIAL_MARKER, SequenceWriter, is_complete, read
 from endovo.sim.organ import Organ, make_organ
 from endovo.sim.sequence import SequenceSpec, render_frames
 
+SPLIT_FOLDERS = ("train", "val", "test")  # folders a dataset's sequences live in (val: held-out training organs)
 PROGRESS_EVERY = 8  # frames between progress messages from a worker
 
 
@@ -35,6 +36,7 @@ class BuildReport:
     generated: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
     removed_partials: list[str] = field(default_factory=list)
+    removed_stale: list[str] = field(default_factory=list)
     frames_rendered: int = 0
     seconds: float = 0.0
     index_files: list[Path] = field(default_factory=list)
@@ -110,6 +112,26 @@ def remove_partials(data_root: Path, specs: list[SequenceSpec]) -> list[str]:
     return removed
 
 
+def remove_stale(data_root: Path, specs: list[SequenceSpec]) -> list[str]:
+    """Delete generated sequence folders of these datasets that the current plan no longer has.
+
+    A profile change (more organs, another split of the organs) renames or moves sequences; a leftover folder
+    from the old plan would otherwise be listed as part of a split (a former test organ among the training
+    data, or an extra test sequence). Only folders holding our meta.json are touched."""
+    planned = {sequence_path(data_root, s) for s in specs}
+    removed = []
+    for dataset in {s.dataset for s in specs}:
+        dataset_dir = Path(data_root) / dataset
+        if not dataset_dir.is_dir():
+            continue
+        for split_dir in (d for d in dataset_dir.iterdir() if d.is_dir() and d.name in SPLIT_FOLDERS):
+            for child in split_dir.iterdir():
+                if child.is_dir() and not child.name.startswith(".") and child not in planned and (child / "meta.json").is_file():
+                    shutil.rmtree(child)
+                    removed.append(str(child))
+    return removed
+
+
 def write_indexes(data_root: Path, specs: list[SequenceSpec]) -> list[Path]:
     """One index.json per dataset listing its sequences, their digests and a dataset digest."""
     by_dataset: dict[str, list[SequenceSpec]] = defaultdict(list)
@@ -153,7 +175,7 @@ def build_datasets(
     names = [(s.dataset, s.split, s.name) for s in specs]
     if len(set(names)) != len(names):
         raise ValueError("two sequence specifications map to the same folder")
-    report = BuildReport(removed_partials=remove_partials(data_root, specs))
+    report = BuildReport(removed_partials=remove_partials(data_root, specs), removed_stale=remove_stale(data_root, specs))
     todo = []
     for spec in specs:
         if is_complete(sequence_path(data_root, spec), spec.spec_hash()):
