@@ -29,19 +29,19 @@ PAIR_CHANNELS = 2 * FRAME_CHANNELS
 def adapt_first_conv(rgb_weight: torch.Tensor, in_channels: int = PAIR_CHANNELS) -> torch.Tensor:
     """(out, 3, k, k) ImageNet RGB filters -> (out, 8, k, k) filters for [RGB-D of frame k, RGB-D of frame k+1].
 
-    Rule: each frame's RGB channels get the pretrained RGB filter, its depth channel gets the mean of the three
-    RGB filters (a grey-level response), and everything is halved because two frames now feed the same unit:
-    on a static scene (frame k == frame k+1) with depth equal to the grey level, the activations equal those of
-    the pretrained network on that image, so the pretrained statistics (and BatchNorm) stay meaningful.
+    Rule: each frame's RGB channels get the pretrained RGB filter divided by the number of frames (2), and the
+    depth channels start at zero. On a static pair (frame k == frame k+1) the first layer then responds exactly
+    as the pretrained network does to that image, so the pretrained statistics (and BatchNorm) stay meaningful;
+    the depth and the frame-difference filters are learned from there.
     """
     if rgb_weight.dim() != 4 or rgb_weight.shape[1] != 3:
         raise ValueError(f"expected an RGB first-convolution weight (out, 3, k, k), got {tuple(rgb_weight.shape)}")
     if in_channels % FRAME_CHANNELS != 0:
         raise ValueError(f"in_channels must be a multiple of {FRAME_CHANNELS} (RGB-D frames), got {in_channels}")
     frames = in_channels // FRAME_CHANNELS
-    depth = rgb_weight.mean(dim=1, keepdim=True)
-    per_frame = torch.cat([rgb_weight, depth], dim=1)
-    return torch.cat([per_frame] * frames, dim=1) / frames
+    depth = torch.zeros_like(rgb_weight[:, :1])
+    per_frame = torch.cat([rgb_weight / frames, depth], dim=1)
+    return torch.cat([per_frame] * frames, dim=1)
 
 
 def _load_local_state(path: str | Path) -> dict[str, torch.Tensor]:

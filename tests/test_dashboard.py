@@ -31,7 +31,8 @@ pytestmark = pytest.mark.timeout(300)  # the whole module takes about a minute; 
 
 BIN = Path(sys.executable).parent
 CHROMIUM = shutil.which("chromium")
-RESULTS = PROJECT_ROOT / "results" / "dashboard"
+# kept after the test (git-ignored) so a person or CI can look at what the browser saw
+ARTIFACTS = PROJECT_ROOT / "outputs" / "test-artifacts" / "dashboard"
 EXPERIMENT = "dashboard-test"
 EPOCHS = 2  # the smoke profile's
 # the tiny network of tests/test_train_tracking.py: the UI needs a run, not a good model
@@ -177,11 +178,12 @@ def chart_card(page: Any, metric: str) -> Any:
 
 
 def save_screenshot(page: Any, name: str, dashboard: Dashboard) -> Path:
-    """The page as a PNG in the test's folder (the test artifact) and in results/dashboard/ (for the README)."""
+    """The page as a PNG in the test's folder and in outputs/test-artifacts/dashboard/ (the kept test artifact;
+    the README's screenshot is of a reproduce run, taken by bench/dashboard_screenshot.py, not by a test)."""
     artifact = dashboard.root / name
     page.screenshot(path=str(artifact), full_page=True)
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(artifact, RESULTS / name)
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(artifact, ARTIFACTS / name)
     return artifact
 
 
