@@ -28,6 +28,10 @@ DEFAULT_DB = PROJECT_ROOT / "mlflow.db"
 DEFAULT_ARTIFACTS = PROJECT_ROOT / "mlartifacts"
 PACKAGES = ("torch", "torchvision", "numpy", "opencv-python-headless", "hydra-core", "mlflow", "evo", "endovo-bench")
 PARAM_BATCH = 100  # MLflow's limit of params per request
+# A sweep's launching process creates one parent run and passes its id to the jobs in these variables of our
+# own (never MLFLOW_RUN_ID, which would make every job log into the parent itself).
+PARENT_RUN_ENV = "ENDOVO_PARENT_RUN_ID"
+SWEEP_ID_ENV = "ENDOVO_SWEEP_ID"
 
 
 def tracking_uri(configured: str | None = None) -> str:
@@ -85,6 +89,17 @@ def standard_tags(method: str, profile: str, dataset_digest: str | None) -> dict
     }
 
 
+def sweep_tags() -> dict[str, str]:
+    """Tags that make a run a child of the sweep that launched it (empty outside a sweep)."""
+    parent = os.environ.get(PARENT_RUN_ENV)
+    if not parent:
+        return {}
+    tags = {"mlflow.parentRunId": parent}
+    if os.environ.get(SWEEP_ID_ENV):
+        tags["sweep_id"] = os.environ[SWEEP_ID_ENV]
+    return tags
+
+
 def log_config(cfg: DictConfig) -> None:
     """The resolved config as flattened params and as a YAML artifact."""
     resolved = OmegaConf.to_container(cfg, resolve=True)
@@ -108,6 +123,7 @@ def tracked_run(
     `run_id` continues an existing run (resumed training logs into the run it started).
     """
     experiment_id = ensure_experiment(experiment, uri)
+    tags = {**tags, **sweep_tags()}
     previous = signal.getsignal(signal.SIGTERM)
 
     def on_term(signum: int, frame: Any) -> None:

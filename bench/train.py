@@ -14,8 +14,10 @@ from pathlib import Path
 from typing import Any
 
 import hydra
+from hydra.core.hydra_config import HydraConfig
 import mlflow
 import torch
+from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 
 from bench.config import ConfigError, build, value
@@ -59,7 +61,8 @@ def dataset_digest(folders: list[Path]) -> str:
 def training_key(cfg: DictConfig) -> str:
     """Hash of everything that shapes the trained weights: same config, same checkpoint folder (resumable)."""
     relevant = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in ("model", "loss", "train_data")}
-    relevant.update(seed=cfg.seed, data_seed=cfg.data_seed, train=OmegaConf.to_container(cfg.profile.train, resolve=True))
+    profile = {k: v for k, v in OmegaConf.to_container(cfg.profile, resolve=True).items() if k != "evaluation"}
+    relevant.update(seed=cfg.seed, data_seed=cfg.data_seed, profile=profile, data=OmegaConf.to_container(cfg.data, resolve=True))
     relevant["trainer"] = {k: v for k, v in OmegaConf.to_container(cfg.trainer, resolve=True).items() if k != "num_workers"}
     return hashlib.sha256(json.dumps(relevant, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
@@ -147,7 +150,46 @@ def log_result(result: TrainResult, mean: torch.Tensor) -> None:
     mlflow.set_tag("stopped_early", str(result.stopped_early).lower())
 
 
+def job_overrides() -> str:
+    """The command-line overrides of this Hydra job (a sweep's child runs differ only in these)."""
+    if not HydraConfig.initialized():
+        return ""
+    return " ".join(HydraConfig.get().overrides.task)
+
+
+def finished_training(uri: str, experiment: str, key: str) -> Any:
+    """The newest FINISHED training run with this training key, if any (what `reuse_finished` returns)."""
+    client = MlflowClient(uri)
+    found = client.get_experiment_by_name(experiment)
+    if found is None:
+        return None
+    runs = client.search_runs([found.experiment_id], filter_string=f"attributes.status = 'FINISHED' and tags.training_key = '{key}'",
+                              order_by=["attributes.start_time DESC"], max_results=1)
+    return runs[0] if runs else None
+
+
+def reused_summary(run: Any, uri: str) -> dict[str, Any]:
+    metrics = run.data.metrics
+    return {
+        "run_id": run.info.run_id,
+        "method": run.data.tags.get("method"),
+        "best_epoch": int(metrics.get("train/best_epoch", 0)),
+        "best_val_loss": float(metrics.get("val/best_loss", float("nan"))),
+        "mean_motion_val_loss": float(metrics.get("val/mean_motion_loss", float("nan"))),
+        "beta_final": float(metrics.get("train/beta_final", float("nan"))),
+        "best_checkpoint": run.data.params.get("resolved.checkpoint_dir", "") + "/best.pt",
+        "tracking_uri": uri,
+        "reused": True,
+    }
+
+
 def run(cfg: DictConfig) -> dict[str, Any]:
+    uri = tracking_uri(value(cfg, "tracking.uri"))
+    if bool(value(cfg, "reuse_finished")):
+        previous = finished_training(uri, str(value(cfg, "tracking.experiment")), training_key(cfg))
+        if previous is not None:
+            print(f"endovo-train: reusing the finished training run {previous.info.run_id} (same training key)")
+            return reused_summary(previous, uri)
     data_root = resolve_path(str(value(cfg, "data_root")))
     generate_simulated(cfg, data_root, seed_key="data_seed")  # cached: no work when the data exists
     train_dirs = split_folders(cfg, data_root, "train_data.train")
@@ -168,7 +210,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     run_id = run_id_file.read_text().strip() if config.resume and run_id_file.is_file() else None
     digest = dataset_digest(train_dirs + val_dirs)
     tags = standard_tags(str(value(cfg, "method")), str(value(cfg, "profile.name")), digest)
-    uri = tracking_uri(value(cfg, "tracking.uri"))
+    tags.update(training_key=training_key(cfg), run_type="training", overrides=job_overrides())
     with tracked_run(uri, str(value(cfg, "tracking.experiment")), f"{value(cfg, 'method')}-{checkpoint_dir.name}", tags, run_id) as active:
         checkpoint_dir.mkdir(parents=True, exist_ok=True)
         run_id_file.write_text(active.info.run_id)
