@@ -36,6 +36,15 @@ generate: $(STAMP) ## Build the simulated datasets of PROFILE (default cpu) into
 train: $(STAMP) ## Train EXPERIMENT (default real_endovo) at PROFILE, tracked in MLflow
 	$(BIN)/endovo-train experiment=$(EXPERIMENT) profile=$(PROFILE) $(ARGS)
 
+reproduce: $(STAMP) ## The paper's experiment at PROFILE (default cpu): data, 4 trainings, 7 methods evaluated, report (resumable)
+	$(BIN)/python -m bench.reproduce profile=$(PROFILE) $(ARGS)
+
+evaluate: $(STAMP) ## Evaluate every method of conf/evaluate.yaml at PROFILE on the test organs (MLflow, resumable)
+	$(BIN)/endovo-evaluate profile=$(PROFILE) $(ARGS)
+
+report: $(STAMP) ## Rebuild results/reproduce-PROFILE/ from the tracked evaluation runs (no retraining)
+	$(BIN)/endovo-report study=reproduce-$(PROFILE) $(ARGS)
+
 ui: $(STAMP) ## Browse the runs: mlflow ui on 127.0.0.1, port UI_PORT (default 5000), over the project store
 	$(BIN)/mlflow ui --backend-store-uri sqlite:///$(CURDIR)/mlflow.db --default-artifact-root $(CURDIR)/mlartifacts --host 127.0.0.1 --port $(UI_PORT)
 
@@ -75,4 +84,4 @@ browser: ## Headless Chromium for the dashboard test (Debian's chromium via apt-
 		$$SUDO apt-get update && $$SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y chromium; \
 	fi
 
-.PHONY: help setup test test-full generate train ui bench-train bench-latency bench-sim figures clean clean-data mlflow-server browser
+.PHONY: help setup test test-full generate train reproduce evaluate report ui bench-train bench-latency bench-sim figures clean clean-data mlflow-server browser

@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Any
 
 from hydra import compose, initialize_config_dir
+from hydra.errors import HydraException
 from hydra.utils import instantiate
 from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
@@ -46,4 +47,7 @@ def compose_config(config_name: str, overrides: list[str] | None = None) -> Dict
     import bench.paths  # noqa: F401  (registers the project_root resolver)
 
     with initialize_config_dir(config_dir=str(Path(CONFIG_DIR)), version_base="1.3"):
-        return compose(config_name=config_name, overrides=overrides or [], return_hydra_config=False)
+        try:
+            return compose(config_name=config_name, overrides=overrides or [], return_hydra_config=False)
+        except HydraException as exc:  # an unknown key or option in the overrides: say which config
+            raise ConfigError(f"config {config_name!r} with overrides {overrides}: {exc}") from None

@@ -18,25 +18,38 @@ from typing import Any
 
 from bench.config import ConfigError, compose_config
 from bench.paths import PROJECT_ROOT
+from bench.report import ReportError
 from endovo.data.errors import DatasetError
 from endovo.train import NonFiniteLossError
 
 EXPERIMENTS = ("sim_endovo", "real_endovo", "googlenet", "resnet50")
+# keys every stage understands; anything else goes to one stage through a `train.` / `evaluate.` prefix
+SHARED_KEYS = ("data_root", "tracking.uri", "workers", "progress")
 
 
-def parse_overrides(argv: list[str]) -> tuple[str, list[str]]:
-    """(profile, the remaining overrides) from `key=value` arguments; `profile=` defaults to cpu."""
+def route_overrides(argv: list[str]) -> tuple[str, dict[str, list[str]]]:
+    """(profile, overrides per stage) from `key=value` arguments.
+
+    profile=NAME (default cpu) and the SHARED_KEYS go to every stage; `train.KEY=V`, `evaluate.KEY=V`,
+    `report.KEY=V` and `generate.KEY=V` go to that stage only (as KEY=V)."""
     profile = "cpu"
-    rest = []
+    stages: dict[str, list[str]] = {"generate": [], "train": [], "evaluate": [], "report": []}
     for arg in argv:
-        if "=" not in arg:
+        key, sep, val = arg.partition("=")
+        if not sep:
             raise ConfigError(f"argument {arg!r}: expected key=value (e.g. profile=smoke)")
-        key, val = arg.split("=", 1)
+        stage, _, rest = key.partition(".")
         if key == "profile":
             profile = val
+        elif key in SHARED_KEYS:
+            for name in (("train", "evaluate", "report") if key == "tracking.uri" else ("generate", "train", "evaluate")):
+                stages[name].append(arg)
+        elif stage in stages and rest:
+            stages[stage].append(f"{rest}={val}")
         else:
-            rest.append(arg)
-    return profile, rest
+            raise ConfigError(f"argument {arg!r}: not a shared key ({', '.join(SHARED_KEYS)}) nor stage-prefixed "
+                              "(train., evaluate., report., generate.)")
+    return profile, stages
 
 
 def step(number: int, total: int, text: str) -> float:
@@ -44,48 +57,46 @@ def step(number: int, total: int, text: str) -> float:
     return time.perf_counter()
 
 
-def reproduce(profile: str, overrides: list[str] | None = None) -> dict[str, Any]:
-    """Run every step; returns where the report and the runs are."""
+def reproduce(profile: str, stages: dict[str, list[str]] | None = None) -> dict[str, Any]:
+    """Run every step; returns the training and evaluation summaries, the report and the timings."""
     from bench import evaluate, generate, report, train
 
-    overrides = list(overrides or [])
-    common = [f"profile={profile}", *overrides]
+    stages = {"generate": [], "train": [], "evaluate": [], "report": [], **(stages or {})}
     total = 3 + len(EXPERIMENTS)
     timings: dict[str, float] = {}
     started = step(1, total, f"data ({profile} profile)")
-    generate.run(compose_config("generate", [f"profile={profile}", *[o for o in overrides if o.startswith(("data_root=", "workers="))]]))
+    generate.run(compose_config("generate", [f"profile={profile}", *stages["generate"]]))
     timings["generate"] = time.perf_counter() - started
     trained = {}
     for i, experiment in enumerate(EXPERIMENTS, start=2):
         started = step(i, total, f"train {experiment}")
-        cfg = compose_config("train", [f"experiment={experiment}", "reuse_finished=true", "resume=true", *common])
+        cfg = compose_config("train", [f"profile={profile}", f"experiment={experiment}", "reuse_finished=true",
+                                       "resume=true", *stages["train"]])
         trained[experiment] = train.run(cfg)
         timings[f"train {experiment}"] = time.perf_counter() - started
     started = step(total - 1, total, "evaluate every method on the test organs")
-    eval_cfg = compose_config("evaluate", common)
+    eval_cfg = compose_config("evaluate", [f"profile={profile}", *stages["evaluate"]])
     evaluated = evaluate.run(eval_cfg)
     timings["evaluate"] = time.perf_counter() - started
     started = step(total, total, "report")
-    report_cfg = compose_config("report", [f"study={eval_cfg.study}", *[o for o in overrides if o.startswith("tracking.")]])
-    built = report.run(report_cfg)
+    built = report.run(compose_config("report", [f"study={eval_cfg.study}", *stages["report"]]))
     timings["report"] = time.perf_counter() - started
     return {"trained": trained, "evaluated": evaluated, "report": built, "timings_s": timings}
 
 
 def main(argv: list[str] | None = None) -> int:
     try:
-        profile, overrides = parse_overrides(sys.argv[1:] if argv is None else argv)
-        summary = reproduce(profile, overrides)
-    except (ConfigError, DatasetError) as exc:
+        profile, stages = route_overrides(sys.argv[1:] if argv is None else argv)
+        summary = reproduce(profile, stages)
+    except (ConfigError, DatasetError, ReportError) as exc:
         print(f"reproduce: error: {exc}", file=sys.stderr)
         return 2
     except NonFiniteLossError as exc:
         print(f"reproduce: error: {exc}", file=sys.stderr)
         return 3
     print("\n=== done: " + ", ".join(f"{k} {v:.0f} s" for k, v in summary["timings_s"].items()))
-    out = summary["report"].get("out_dir") if isinstance(summary["report"], dict) else None
-    if out:
-        print(f"report: {Path(out).relative_to(PROJECT_ROOT) if Path(out).is_relative_to(PROJECT_ROOT) else out}/report.md")
+    report_md = Path(summary["report"].report_md)
+    print(f"report: {report_md.relative_to(PROJECT_ROOT) if report_md.is_relative_to(PROJECT_ROOT) else report_md}")
     print(f"runs:   {summary['evaluated']['tracking_uri']} (browse them with `make ui`)")
     return 0
 

@@ -22,7 +22,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from bench.config import ConfigError, build, value
 from bench.generate import generate_simulated
-from bench.paths import CONFIG_DIR, PROJECT_ROOT, resolve_path
+from bench.paths import CONFIG_DIR, resolve_path
 from bench.tracking import log_config, standard_tags, tracked_run, tracking_uri
 from endovo.data.errors import DatasetError
 from endovo.data.format import list_sequences, read_meta
@@ -71,7 +71,8 @@ def checkpoint_folder(cfg: DictConfig) -> Path:
     configured = value(cfg, "checkpoint_dir")
     if configured:
         return resolve_path(str(configured))
-    return PROJECT_ROOT / "checkpoints" / str(value(cfg, "profile.name")) / str(value(cfg, "experiment_name")) / training_key(cfg)
+    root = resolve_path(str(value(cfg, "checkpoint_root")))
+    return root / str(value(cfg, "profile.name")) / str(value(cfg, "experiment_name")) / training_key(cfg)
 
 
 def preprocess_config(cfg: DictConfig) -> PreprocessConfig:

@@ -12,7 +12,8 @@ seed: 0              # training randomness (initialisation, sample order, dropou
 data_seed: 0         # the simulated data's seed (as `seed` of endovo-generate)
 data_root: ${oc.env:ENDOVO_DATA,data}
 cache_dir: null      # preprocessed RGB-D caches; null = <data_root>/.cache
-checkpoint_dir: null # null = checkpoints/<profile>/<experiment>/<hash of the training config>
+checkpoint_root: checkpoints # relative to the project root
+checkpoint_dir: null # null = <checkpoint_root>/<profile>/<experiment>/<hash of the training config>
 resume: false        # continue from checkpoint_dir/last.pt (and its MLflow run)
 reuse_finished: false # return a FINISHED run with the same training key instead of training again (make reproduce)
 workers: null        # processes for generating missing data
