@@ -1,0 +1,77 @@
+"""`make reproduce` at the smoke profile, end to end: generate, train the four networks, run ORB-SLAM3 and the
+trivial baselines, evaluate all seven methods, build the report; then a second run that reuses everything."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from mlflow.tracking import MlflowClient
+
+from bench.paths import PROJECT_ROOT
+
+METHODS = ("simEndoVO", "realEndoVO", "GoogLeNet", "ResNet50", "ORB-SLAM3", "zero_motion", "constant_velocity")
+
+
+def reproduce(root: Path) -> subprocess.CompletedProcess:
+    args = [
+        sys.executable, "-m", "bench.reproduce", "profile=smoke", f"data_root={root / 'data'}",
+        f"tracking.uri=sqlite:///{root / 'mlflow.db'}", "progress=false",
+        f"train.checkpoint_root={root / 'checkpoints'}", f"evaluate.work_dir={root / 'work'}",
+        f"report.out_dir={root / 'report'}",
+    ]
+    env = {**os.environ, "OMP_NUM_THREADS": "2"}
+    return subprocess.run(args, cwd=PROJECT_ROOT, env=env, capture_output=True, text=True, timeout=900)
+
+
+@pytest.fixture(scope="module")
+def reproduced(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subprocess.CompletedProcess]:
+    root = tmp_path_factory.mktemp("reproduce")
+    done = reproduce(root)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    return root, done
+
+
+def test_report_lists_all_seven_methods(reproduced: tuple[Path, subprocess.CompletedProcess]) -> None:
+    root, done = reproduced
+    report = (root / "report" / "report.md").read_text()
+    for method in METHODS:
+        assert method in report
+    metrics = pd.read_csv(root / "report" / "metrics.csv")
+    assert set(metrics["method"]) == set(METHODS)
+    # every method is scored on the same test sequences
+    per_method = metrics.groupby("method")["sequence"].apply(lambda s: frozenset(s))
+    assert len(set(per_method)) == 1 and len(per_method.iloc[0]) == 12
+    for figure in ("error_vs_length.png", "trajectories.png", "loss_curves.png"):
+        assert (root / "report" / figure).stat().st_size > 10_000
+    assert "report.md" in done.stdout and "make ui" in done.stdout
+
+
+def test_runs_are_tracked_with_curves_and_trajectories(reproduced: tuple[Path, subprocess.CompletedProcess]) -> None:
+    root, _ = reproduced
+    client = MlflowClient(f"sqlite:///{root / 'mlflow.db'}")
+    study = client.get_experiment_by_name("reproduce-smoke")
+    runs = client.search_runs([study.experiment_id], filter_string="tags.run_type = 'evaluation'")
+    assert {r.data.tags["method"] for r in runs} == set(METHODS)
+    real = next(r for r in runs if r.data.tags["method"] == "realEndoVO")
+    assert real.data.tags["alignment"] == "none" and real.data.tags["training_run_id"]
+    curve = client.get_metric_history(real.info.run_id, "eval/rpe_t_rmse_mm")
+    assert [m.step for m in curve] and all(m.step in (1, 2, 4) for m in curve)
+    artifacts = {a.path for a in client.list_artifacts(real.info.run_id, "trajectories")}
+    assert len(artifacts) == 12
+    slam = next(r for r in runs if r.data.tags["method"] == "ORB-SLAM3")
+    assert slam.data.tags["alignment"] == "sim3"
+    report_runs = client.search_runs([study.experiment_id], filter_string="tags.run_type = 'report'")
+    assert report_runs and report_runs[0].info.status == "FINISHED"
+
+
+def test_a_second_run_reuses_data_trainings_and_evaluations(reproduced: tuple[Path, subprocess.CompletedProcess]) -> None:
+    root, _ = reproduced
+    again = reproduce(root)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert again.stdout.count("reusing the finished training run") == 4
+    assert again.stdout.count("already evaluated") == len(METHODS)
