@@ -6,6 +6,7 @@ import hashlib
 import json
 import sys
 import warnings
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +43,11 @@ def simulation_specs(cfg: DictConfig, seed_key: str = "seed") -> list:
     """
     data = cfg.data
     cameras = {name: build(cfg, f"data.cameras.{name}") for name in data.cameras}
+    frame_rate = _typed(cfg, "profile.frame_rate", float, optional=True)
+    if frame_rate is not None:
+        if not frame_rate > 0:
+            raise ConfigError(f"config key profile.frame_rate: must be a positive number of frames per second, got {frame_rate}")
+        cameras = {name: replace(camera, fps=frame_rate) for name, camera in cameras.items()}
     classes = [build(cfg, f"data.trajectories.{name}") for name in data.trajectories]
     specs = []
     folder = str(value(cfg, "data.folder"))

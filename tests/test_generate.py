@@ -200,6 +200,14 @@ def test_cpu_profile_plans_six_train_and_two_test_stomachs() -> None:
     assert sum(s.num_frames for s in ex_vivo) == 8 * 4 * 900
 
 
+def test_profile_frame_rate_sets_every_cameras_rate() -> None:
+    """cpu renders every camera at 10 fps (capsule-like); smoke and paper keep each camera's own rate."""
+    assert {s.camera.fps for s in specs_for(["profile=cpu"])} == {10.0}
+    assert {s.camera.fps for s in specs_for(["profile=smoke"])} == {30.0, 44.0}
+    with pytest.raises(ConfigError, match="profile.frame_rate"):
+        specs_for(["profile=smoke", "profile.frame_rate=0"])
+
+
 def test_shrinking_overrides_compose() -> None:
     """The overrides these tests rely on must really shrink the plan (a silently ignored one would slow CI)."""
     specs = specs_for(TINY)

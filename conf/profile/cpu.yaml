@@ -1,6 +1,9 @@
 # The default: `make reproduce` on a 2-core laptop-class machine (generation takes about a minute or two).
 name: cpu
 render_width: 128
+frame_rate: 10            # frames per second for every camera (null = the camera's own, 30-44 fps). Capsule
+                          # endoscopes record at 2-35 fps; at 10 fps a frame step moves about 0.7 mm, a pixel at
+                          # 64 px, where at 30 fps it is a third of a pixel (README: "Results on the cpu profile")
 texture_width: 1024
 val_fraction: 0.17
 ex_vivo:

@@ -1,5 +1,6 @@
 # The paper's scale: 5 + 5 pig stomachs x 4 cameras x 2000 frames, 10000 phantom frames per camera, native size.
 name: paper
+frame_rate: null          # frames per second for every camera; null = each camera's own (conf/camera/)
 render_width: null
 texture_width: 4096
 val_fraction: 0.1

@@ -1,5 +1,6 @@
 # Tiny: seconds. For tests and CI.
 name: smoke
+frame_rate: null          # frames per second for every camera; null = each camera's own (conf/camera/)
 render_width: 48          # pixels across; null = native resolution. Height follows the camera's aspect.
 texture_width: 256        # lat-long texture width of each organ
 val_fraction: 0.17        # of the training organs' (camera, class) sequences, held out for validation
