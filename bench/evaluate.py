@@ -265,7 +265,8 @@ def run_import(spec: dict[str, Any], name: str, tests: list[TestSequence]) -> Me
         if not path.is_file():
             output.errors[test.name] = f"{path}: no trajectory file for this sequence"
             continue
-        trajectory = load_trajectory(str(spec.get("format")), path, **options)
+        per_sequence = {k: v.format(sequence=test.name) if isinstance(v, str) else v for k, v in options.items()}
+        trajectory = load_trajectory(str(spec.get("format")), path, **per_sequence)
         check_timestamps_match(trajectory, test.ground_truth.timestamps, path)
         output.trajectories[test.name] = trajectory
     return output

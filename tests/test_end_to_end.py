@@ -75,3 +75,40 @@ def test_a_second_run_reuses_data_trainings_and_evaluations(reproduced: tuple[Pa
     assert again.returncode == 0, again.stderr[-3000:]
     assert again.stdout.count("reusing the finished training run") == 4
     assert again.stdout.count("already evaluated") == len(METHODS)
+
+
+def evaluate_import(root: Path, folder: Path, *extra: str) -> subprocess.CompletedProcess:
+    args = [
+        str(Path(sys.executable).with_name("endovo-evaluate")), "profile=smoke", f"data_root={root / 'data'}",
+        f"tracking.uri=sqlite:///{root / 'mlflow.db'}", f"work_dir={root / 'work'}", "study=imported", "progress=false",
+        f"+methods.mySLAM={{kind: import, format: orbslam_tum, path: '{folder}', pattern: '{{sequence}}.txt'}}",
+        "run_methods=[mySLAM]", *extra,
+    ]
+    return subprocess.run(args, cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=300)
+
+
+def test_an_imported_slam_output_is_scored_with_sim3(reproduced: tuple[Path, subprocess.CompletedProcess], tmp_path: Path) -> None:
+    """A user's SLAM output (here: each test sequence's ground truth at half scale, in TUM files) is imported,
+    aligned with Sim(3) and scores ~0 with a recovered scale of 2; a malformed file names its line."""
+    from endovo.data.format import list_sequences, read_sequence
+    from endovo.trajectory import Trajectory
+
+    root, _ = reproduced
+    for folder in list_sequences(root / "data" / "smoke" / "ex_vivo" / "test"):
+        sequence = read_sequence(folder)
+        poses = sequence.poses_wc.copy()
+        poses[:, :3, 3] *= 0.5
+        Trajectory(sequence.timestamps, poses).to_tum(tmp_path / f"{folder.name}.txt")
+    done = evaluate_import(root, tmp_path)
+    assert done.returncode == 0, done.stderr[-3000:]
+    client = MlflowClient(f"sqlite:///{root / 'mlflow.db'}")
+    run = client.search_runs([client.get_experiment_by_name("imported").experiment_id])[0]
+    assert run.data.tags["alignment"] == "sim3" and run.data.metrics["eval/coverage"] == 1.0
+    assert run.data.metrics["eval/ate_rmse_mm"] < 1e-3
+    broken = sorted(tmp_path.glob("*.txt"))[0]
+    lines = broken.read_text().splitlines()
+    lines[3] = lines[3] + " 7"
+    broken.write_text("\n".join(lines) + "\n")
+    failed = evaluate_import(root, tmp_path, "force=true")
+    assert failed.returncode == 2
+    assert f"{broken}:4" in failed.stderr and "columns" in failed.stderr

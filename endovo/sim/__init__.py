@@ -4,4 +4,4 @@ Pure numpy/OpenCV, deterministic given a seed, no GPU or OpenGL. Hand-written be
 endoscopic video with exact 6-DoF ground truth without a graphics stack (VR-Caps needs Unity).
 """
 
-GENERATOR_VERSION = "1.0.0"
+GENERATOR_VERSION = "1.0.1"  # 1.0.1: motion blur keeps points without a finite projection in place

@@ -139,6 +139,8 @@ class Renderer:
             d.noise_shot * np.maximum(linear, 0.0) + d.noise_read**2
         )
         tone = 1.0 - np.exp(-np.clip(noisy, 0.0, None) * 1.3)  # soft shoulder instead of hard clipping
+        if not np.isfinite(tone).all():
+            raise FloatingPointError(f"non-finite radiance at t={time_s:.3f} s: the renderer produced NaN or inf")
         rgb = np.round(255.0 * tone ** (1 / 2.2)).astype(np.uint8)
         if d.jpeg_quality is not None:
             ok, encoded = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, d.jpeg_quality])
@@ -151,7 +153,14 @@ class Renderer:
         """Average of the image displaced by the flow each exposure sub-pose induces (first-order gather)."""
         accumulated = np.zeros_like(linear)
         for pose in poses:
-            u, v = self._project_world(points, pose)
+            with np.errstate(over="ignore", invalid="ignore"):
+                u, v = self._project_world(points, pose)
+            # a point that crosses the image plane during the exposure has no finite projection: it keeps its
+            # mid-exposure pixel (no displacement) rather than sampling from an infinite coordinate (NaN)
+            bad = ~(np.isfinite(u) & np.isfinite(v))
+            if bad.any():
+                u = np.where(bad, self._grid_u, u)
+                v = np.where(bad, self._grid_v, v)
             accumulated += cv2.remap(
                 linear, 2 * self._grid_u - u, 2 * self._grid_v - v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
             )
