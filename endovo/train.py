@@ -13,6 +13,11 @@ the rotation loss at the end of training: it starts at `beta_init` and, after ev
 epoch's mean training translation loss divided by its mean rotation loss (both unweighted), so the value in
 force at the end is the end-of-training ratio. Validation losses use the beta in force at that epoch; since
 they are then not comparable across epochs, early stopping compares a beta-free score (selection_score).
+
+With `distributed=True` (under torchrun) the same loop runs data-parallel: the global batch stays
+`batch_size` windows, each rank trains on its shard of every batch of the one-process epoch order, losses are
+all-reduced, validation runs on rank 0, and only rank 0 writes checkpoints and calls the callbacks (see
+endovo.distributed for the exact semantics).
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset, Subset
 from tqdm import tqdm
 
+from endovo import distributed
 from endovo.geometry import mean_relative_pose
 from endovo.models.loss import pose_loss
 from endovo.preprocess import network_input
@@ -62,6 +68,8 @@ class TrainConfig:
     device: str = "auto"
     resume: bool = False
     progress: bool = True
+    distributed: bool = False  # DistributedDataParallel over the processes torchrun started
+    backend: str = "auto"  # torch.distributed backend; auto = nccl on CUDA, gloo on CPU
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "checkpoint_dir", Path(self.checkpoint_dir))
@@ -245,20 +253,27 @@ def train_step(
     beta: float,
     translation_scale: float,
     device: torch.device,
+    weight: float = 1.0,
+    ctx: distributed.Context | None = None,
 ) -> tuple[float, float, float]:
     """One optimisation step over a batch of windows (BPTT through the window); returns (loss, loss_t, loss_q).
 
-    A non-finite loss is returned without stepping, so the weights stay those of the last good step.
+    A non-finite loss is returned without stepping, so the weights stay those of the last good step. In a
+    job (`ctx`), `weight` scales this rank's loss for the gradient (distributed.shard_weight), and a non-finite
+    loss on any rank makes every rank skip the step and return NaN.
     """
     pairs = network_input(batch["rgbd"].to(device), mean)
     target = scale_translation(batch["relative_pose"].to(device), translation_scale)
     pred, _ = model(pairs)
     total, loss_t, loss_q = pose_loss(pred, target, beta)
     values = (total.item(), loss_t.item(), loss_q.item())
-    if not all(math.isfinite(v) for v in values):
+    finite = all(math.isfinite(v) for v in values)
+    if ctx is not None and not distributed.all_true(finite, ctx):
+        return values if not finite else (math.nan,) * 3
+    if not finite:
         return values
     optimizer.zero_grad(set_to_none=True)
-    total.backward()
+    (total * weight if weight != 1.0 else total).backward()
     optimizer.step()
     return values
 
@@ -275,10 +290,45 @@ def train(
     """Train `model` on windows of RGB-D frames; `mean` is the training set's per-channel RGB-D mean.
 
     `extra_state` (model and preprocessing configuration, plain values) is stored in every checkpoint so that
-    a best checkpoint alone rebuilds the model.
+    a best checkpoint alone rebuilds the model. With `config.distributed`, every torchrun rank calls this;
+    all return the same result, and only rank 0 saves and calls `callbacks`.
     """
-    callbacks = callbacks or _NoCallbacks()
-    device = select_device(config.device)
+    ctx = distributed.setup(config.backend, config.device) if config.distributed else None
+    try:
+        return _train(model, train_data, val_data, mean, config, extra_state, callbacks or _NoCallbacks(),
+                      ctx or distributed.Context.single(select_device(config.device)))
+    finally:
+        if ctx is not None:
+            distributed.teardown(ctx)
+
+
+def _epoch_loader(
+    epoch_data: Dataset, config: TrainConfig, order: torch.Generator, ctx: distributed.Context
+) -> tuple[DataLoader, list[int]]:
+    """This rank's loader over the epoch (its shard of each global batch) and the global batch sizes.
+
+    The global batches are those one process shuffles with `order` (drop_last unless one batch holds all).
+    """
+    batches = distributed.global_batches(len(epoch_data), config.batch_size, order,
+                                         drop_last=len(epoch_data) > config.batch_size)
+    shards = [distributed.shard(batch, ctx.rank, ctx.world_size) for batch in batches]
+    loader = DataLoader(epoch_data, batch_sampler=shards, num_workers=config.num_workers, generator=_private_generator())
+    return loader, [len(batch) for batch in batches]
+
+
+def _train(
+    model: nn.Module,
+    train_data: Dataset,
+    val_data: Dataset,
+    mean: torch.Tensor,
+    config: TrainConfig,
+    extra_state: dict[str, Any] | None,
+    callbacks: TrainCallbacks,
+    ctx: distributed.Context,
+) -> TrainResult:
+    """The loop of `train`, for the process `ctx` describes (Context.single: one process, no collectives)."""
+    device = ctx.device
+    main = ctx.is_main
     set_determinism(config.seed, config.deterministic)
     config.checkpoint_dir.mkdir(parents=True, exist_ok=True)
     last_path = config.checkpoint_dir / "last.pt"
@@ -303,12 +353,13 @@ def train(
         start_epoch = int(state["epoch"]) + 1
         best_val, best_epoch, beta = float(state["best_val_loss"]), int(state["best_epoch"]), float(state["beta"])
         best_score = float(state["best_score"])
+    net = distributed.wrap(model, ctx)  # after resume: DDP broadcasts rank 0's (loaded) weights
 
     baseline_motion = mean_motion(train_data)
     val_subset = _subset(val_data, config.val_windows, torch.Generator().manual_seed(config.seed))
     _, mm_t, mm_q = constant_prediction_loss(val_subset, baseline_motion, 1.0, config.translation_scale)
     stopped_early = False
-    epochs = tqdm(range(start_epoch, config.epochs + 1), desc="epochs", unit="epoch", disable=not config.progress,
+    epochs = tqdm(range(start_epoch, config.epochs + 1), desc="epochs", unit="epoch", disable=not (config.progress and main),
                   initial=start_epoch - 1, total=config.epochs)
     for epoch in epochs:
         if epoch - best_epoch > config.patience and best_epoch > 0:
@@ -316,16 +367,19 @@ def train(
             break
         order = torch.Generator().manual_seed(config.seed * 100_003 + epoch)
         epoch_data = _subset(train_data, config.windows_per_epoch, order)
-        loader = DataLoader(epoch_data, batch_size=config.batch_size, shuffle=True, generator=order,
-                            num_workers=config.num_workers, drop_last=len(epoch_data) > config.batch_size)
-        model.train()
+        loader, global_sizes = _epoch_loader(epoch_data, config, order, ctx)
+        if ctx.active:
+            torch.manual_seed(distributed.epoch_seed(config.seed, epoch, ctx.rank))
+        net.train()
         sums = np.zeros(3)
         seen = 0
         pair_count = 0
         started = time.perf_counter()
-        batches = tqdm(loader, desc=f"epoch {epoch}", unit="batch", leave=False, disable=not config.progress)
+        batches = tqdm(loader, desc=f"epoch {epoch}", unit="batch", leave=False, disable=not (config.progress and main))
         for index, batch in enumerate(batches):
-            losses = train_step(model, optimizer, batch, mean, beta, config.translation_scale, device)
+            weight = distributed.shard_weight(batch["relative_pose"].shape[0], global_sizes[index], ctx.world_size)
+            losses = train_step(net, optimizer, batch, mean, beta, config.translation_scale, device,
+                                weight=weight, ctx=ctx if ctx.active else None)
             if not all(math.isfinite(v) for v in losses):
                 raise NonFiniteLossError(
                     f"epoch {epoch}, batch {index}: the loss is {losses[0]} (translation {losses[1]}, "
@@ -338,9 +392,13 @@ def train(
             pair_count += n * steps
             batches.set_postfix(loss=f"{losses[0]:.4f}")
         seconds = time.perf_counter() - started
+        totals = distributed.all_sum([*sums, seen, pair_count], ctx)  # every rank: the global epoch's sums
+        sums, seen, pair_count = totals[:3], float(totals[3]), float(totals[4])
         train_loss, train_t, train_q = sums / max(seen, 1)
-        val_loss, val_t, val_q = evaluate_loss(
-            model, val_subset, mean, beta, config.batch_size, device, config.translation_scale
+        val_loss, val_t, val_q = distributed.from_main(
+            evaluate_loss(model, val_subset, mean, beta, config.batch_size, device, config.translation_scale)
+            if main else (0.0, 0.0, 0.0),
+            ctx,
         )
         if not all(math.isfinite(v) for v in (val_loss, val_t, val_q)):
             raise NonFiniteLossError(f"epoch {epoch}: the validation loss is {val_loss}; the last good checkpoint is {last_path}")
@@ -365,43 +423,45 @@ def train(
             best_score, best_val, best_epoch = score, float(val_loss), epoch
         if config.auto_beta and train_q > 0:
             beta = float(train_t / train_q)
-        common = {
-            "version": CHECKPOINT_VERSION,
-            "model": model.state_dict(),
-            "mean": mean.detach().cpu(),
-            "epoch": epoch,
-            "beta": beta,
-            "translation_scale": config.translation_scale,
-            "extra": dict(extra_state or {}),
-        }
-        if is_best:
-            _atomic_save({**common, "val_loss": float(val_loss)}, best_path)
-            callbacks.on_checkpoint(best_path, True)
-        _atomic_save(
-            {
-                **common,
-                "optimizer": optimizer.state_dict(),
-                "torch_rng": torch.get_rng_state(),
-                "history": [asdict(r) for r in history],
-                "best_val_loss": best_val,
-                "best_score": best_score,
-                "best_epoch": best_epoch,
-            },
-            last_path,
-        )
-        callbacks.on_checkpoint(last_path, False)
-        callbacks.on_epoch(record, is_best)
-        summary = (
-            f"epoch {epoch}/{config.epochs}: train {train_loss:.4f} (t {train_t:.4f}, q {train_q:.4f}) "
-            f"val {val_loss:.4f} (t {val_t:.4f}, q {val_q:.4f}) beta {record.beta:.3g} "
-            f"{record.samples_per_s:.0f} pairs/s{' *best*' if is_best else ''}"
-        )
-        if config.progress:
-            tqdm.write(summary)
-        else:
-            print(summary, flush=True)
+        if main:  # checkpoints of the plain model (no DDP `module.` prefix), callbacks, output
+            common = {
+                "version": CHECKPOINT_VERSION,
+                "model": model.state_dict(),
+                "mean": mean.detach().cpu(),
+                "epoch": epoch,
+                "beta": beta,
+                "translation_scale": config.translation_scale,
+                "extra": dict(extra_state or {}),
+            }
+            if is_best:
+                _atomic_save({**common, "val_loss": float(val_loss)}, best_path)
+                callbacks.on_checkpoint(best_path, True)
+            _atomic_save(
+                {
+                    **common,
+                    "optimizer": optimizer.state_dict(),
+                    "torch_rng": torch.get_rng_state(),
+                    "history": [asdict(r) for r in history],
+                    "best_val_loss": best_val,
+                    "best_score": best_score,
+                    "best_epoch": best_epoch,
+                },
+                last_path,
+            )
+            callbacks.on_checkpoint(last_path, False)
+            callbacks.on_epoch(record, is_best)
+            summary = (
+                f"epoch {epoch}/{config.epochs}: train {train_loss:.4f} (t {train_t:.4f}, q {train_q:.4f}) "
+                f"val {val_loss:.4f} (t {val_t:.4f}, q {val_q:.4f}) beta {record.beta:.3g} "
+                f"{record.samples_per_s:.0f} pairs/s{' *best*' if is_best else ''}"
+            )
+            if config.progress:
+                tqdm.write(summary)
+            else:
+                print(summary, flush=True)
+        distributed.barrier(ctx)
 
-    if not best_path.is_file() or not history:
+    if not history or (main and not best_path.is_file()):
         raise RuntimeError(f"no epoch finished: no best checkpoint in {config.checkpoint_dir}")
     best_beta = history[best_epoch - 1].beta  # compare the baseline under the beta of the kept model
     mm_loss = mm_t + best_beta * mm_q
