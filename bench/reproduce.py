@@ -16,6 +16,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from omegaconf import ListConfig, OmegaConf
+
 from bench.config import ConfigError, compose_config
 from bench.paths import PROJECT_ROOT
 from bench.report import ReportError
@@ -52,6 +54,18 @@ def route_overrides(argv: list[str]) -> tuple[str, dict[str, list[str]]]:
     return profile, stages
 
 
+def experiment_budget(profile: str, experiment: str) -> list[str]:
+    """The profile's training overrides for one experiment (`reproduce.<experiment>` in conf/profile/), so that
+    the slower CNN regressors fit the profile's time budget; they are ordinary overrides, logged with the run."""
+    cfg = compose_config("train", [f"profile={profile}"])
+    budget = OmegaConf.select(cfg, f"profile.reproduce.{experiment}", default=None)
+    if budget is None:
+        return []
+    if not isinstance(budget, ListConfig) or not all(isinstance(o, str) and "=" in o for o in budget):
+        raise ConfigError(f"config key profile.reproduce.{experiment}: expected a list of key=value overrides")
+    return list(budget)
+
+
 def step(number: int, total: int, text: str) -> float:
     print(f"\n=== [{number}/{total}] {text}", flush=True)
     return time.perf_counter()
@@ -70,8 +84,9 @@ def reproduce(profile: str, stages: dict[str, list[str]] | None = None) -> dict[
     trained = {}
     for i, experiment in enumerate(EXPERIMENTS, start=2):
         started = step(i, total, f"train {experiment}")
+        budget = experiment_budget(profile, experiment)
         cfg = compose_config("train", [f"profile={profile}", f"experiment={experiment}", "reuse_finished=true",
-                                       "resume=true", *stages["train"]])
+                                       "resume=true", *budget, *stages["train"]])
         trained[experiment] = train.run(cfg)
         timings[f"train {experiment}"] = time.perf_counter() - started
     started = step(total - 1, total, "evaluate every method on the test organs")
