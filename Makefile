@@ -84,4 +84,10 @@ browser: ## Headless Chromium for the dashboard test (Debian's chromium via apt-
 		$$SUDO apt-get update && $$SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y chromium; \
 	fi
 
-.PHONY: help setup test test-full generate train reproduce evaluate report ui bench-train bench-latency bench-sim figures clean clean-data mlflow-server browser
+BETAS ?= 1,10,100,1000,auto
+JOBS ?= 1
+
+sweep-beta: $(STAMP) ## Train EXPERIMENT at PROFILE for each loss.beta of BETAS (1,10,100,1000,auto), evaluate each -> results/sweep-beta/ (JOBS>1: parallel, via a local mlflow server)
+	$(BIN)/python -m bench.sweep_report --profile $(PROFILE) --experiment $(EXPERIMENT) --betas $(BETAS) --jobs $(JOBS) $(ARGS)
+
+.PHONY: help setup test test-full generate train reproduce evaluate report ui bench-train bench-latency bench-sim figures clean clean-data mlflow-server browser sweep-beta

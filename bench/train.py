@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import sys
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -23,6 +22,7 @@ from omegaconf import DictConfig, OmegaConf
 from bench.config import ConfigError, build, value
 from bench.generate import generate_simulated
 from bench.paths import CONFIG_DIR, resolve_path
+from bench.sweep import job_failure
 from bench.tracking import log_config, standard_tags, tracked_run, tracking_uri
 from endovo.data.errors import DatasetError
 from endovo.data.format import list_sequences, read_meta
@@ -244,11 +244,9 @@ def main(cfg: DictConfig) -> float:
     try:
         summary = run(cfg)
     except (ConfigError, DatasetError) as exc:
-        print(f"endovo-train: error: {exc}", file=sys.stderr)
-        sys.exit(2)
+        job_failure(f"endovo-train: error: {exc}", 2)  # exits; raises instead in a sweep job (the others go on)
     except NonFiniteLossError as exc:
-        print(f"endovo-train: error: {exc}", file=sys.stderr)
-        sys.exit(3)
+        job_failure(f"endovo-train: error: {exc}", 3)
     print(json.dumps(summary, indent=2))
     return float(summary["best_val_loss"])  # the objective of sweeps
 

@@ -41,3 +41,6 @@ hydra:
     subdir: ${hydra.job.num}
   job:
     chdir: false
+  callbacks:
+    mlflow_sweep:    # endovo-train -m: one MLflow parent run per sweep, a child per job (bench/sweep.py)
+      _target_: bench.sweep.MlflowSweepCallback
