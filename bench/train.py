@@ -20,6 +20,7 @@ from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 
 from bench.config import ConfigError, build, value
+from bench.distributed import follower_summary, is_rank_zero, launch_rank, preparation_lock
 from bench.generate import generate_simulated
 from bench.paths import CONFIG_DIR, resolve_path
 from bench.sweep import job_failure
@@ -63,7 +64,9 @@ def training_key(cfg: DictConfig) -> str:
     relevant = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in ("model", "loss", "train_data")}
     profile = {k: v for k, v in OmegaConf.to_container(cfg.profile, resolve=True).items() if k != "evaluation"}
     relevant.update(seed=cfg.seed, data_seed=cfg.data_seed, profile=profile, data=OmegaConf.to_container(cfg.data, resolve=True))
-    relevant["trainer"] = {k: v for k, v in OmegaConf.to_container(cfg.trainer, resolve=True).items() if k != "num_workers"}
+    trainer = OmegaConf.to_container(cfg.trainer, resolve=True)
+    # distributed: false is left out, so that one-process runs keep the key they had before the option existed
+    relevant["trainer"] = {k: v for k, v in trainer.items() if k != "num_workers" and (k != "distributed" or v)}
     return hashlib.sha256(json.dumps(relevant, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
 
@@ -104,6 +107,8 @@ def train_config(cfg: DictConfig, checkpoint_dir: Path) -> TrainConfig:
             device=str(value(cfg, "trainer.device")),
             resume=bool(value(cfg, "resume")),
             progress=bool(value(cfg, "progress")),
+            distributed=bool(value(cfg, "trainer.distributed")),
+            backend=str(value(cfg, "trainer.backend") or "auto"),
         )
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"config key profile.train / loss / trainer: {exc}") from None
@@ -133,9 +138,18 @@ class MlflowEpochLogger:
         pass
 
 
+def relative_score(result: TrainResult) -> float:
+    """The best epoch's val_t / val_t(mean motion) + val_q / val_q(mean motion): 2.0 for the mean-motion
+    predictor, lower is better, and independent of beta (so runs with different betas compare)."""
+    best = result.history[result.best_epoch - 1]
+    return float(best.val_loss_t / max(result.mean_motion_val_loss_t, 1e-12)
+                 + best.val_loss_q / max(result.mean_motion_val_loss_q, 1e-12))
+
+
 def log_result(result: TrainResult, mean: torch.Tensor) -> None:
     mlflow.log_metrics(
         {
+            "val/best_relative_score": relative_score(result),
             "val/best_loss": result.best_val_loss,
             "val/mean_motion_loss": result.mean_motion_val_loss,
             "val/mean_motion_loss_t": result.mean_motion_val_loss_t,
@@ -178,6 +192,7 @@ def reused_summary(run: Any, uri: str) -> dict[str, Any]:
         "best_val_loss": float(metrics.get("val/best_loss", float("nan"))),
         "mean_motion_val_loss": float(metrics.get("val/mean_motion_loss", float("nan"))),
         "beta_final": float(metrics.get("train/beta_final", float("nan"))),
+        "best_relative_score": float(metrics.get("val/best_relative_score", float("nan"))),
         "best_checkpoint": run.data.params.get("resolved.checkpoint_dir", "") + "/best.pt",
         "tracking_uri": uri,
         "reused": True,
@@ -185,28 +200,34 @@ def reused_summary(run: Any, uri: str) -> dict[str, Any]:
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:
+    rank = launch_rank(cfg)  # 0 outside torchrun
     uri = tracking_uri(value(cfg, "tracking.uri"))
     if bool(value(cfg, "reuse_finished")):
         previous = finished_training(uri, str(value(cfg, "tracking.experiment")), training_key(cfg))
         if previous is not None:
-            print(f"endovo-train: reusing the finished training run {previous.info.run_id} (same training key)")
+            if rank == 0:
+                print(f"endovo-train: reusing the finished training run {previous.info.run_id} (same training key)")
             return reused_summary(previous, uri)
     data_root = resolve_path(str(value(cfg, "data_root")))
-    generate_simulated(cfg, data_root, seed_key="data_seed")  # cached: no work when the data exists
-    train_dirs = split_folders(cfg, data_root, "train_data.train")
-    val_dirs = split_folders(cfg, data_root, "train_data.val")
-    preprocess = preprocess_config(cfg)
-    cache_dir = resolve_path(str(value(cfg, "cache_dir") or data_root / ".cache"))
-    t = value(cfg, "profile.train")
-    window, stride, progress = int(t["window"]), int(t["stride"]), bool(value(cfg, "progress"))
-    train_data = RGBDWindows(train_dirs, preprocess, window, stride, cache_dir, progress)
-    val_data = RGBDWindows(val_dirs, preprocess, window, stride, cache_dir, progress)
-    train_data.prepare()
-    val_data.prepare()
+    with preparation_lock(data_root, enabled=bool(value(cfg, "trainer.distributed"))):  # torchrun ranks in turn
+        generate_simulated(cfg, data_root, seed_key="data_seed")  # cached: no work when the data exists
+        train_dirs = split_folders(cfg, data_root, "train_data.train")
+        val_dirs = split_folders(cfg, data_root, "train_data.val")
+        preprocess = preprocess_config(cfg)
+        cache_dir = resolve_path(str(value(cfg, "cache_dir") or data_root / ".cache"))
+        t = value(cfg, "profile.train")
+        window, stride, progress = int(t["window"]), int(t["stride"]), bool(value(cfg, "progress"))
+        train_data = RGBDWindows(train_dirs, preprocess, window, stride, cache_dir, progress)
+        val_data = RGBDWindows(val_dirs, preprocess, window, stride, cache_dir, progress)
+        train_data.prepare()
+        val_data.prepare()
     mean = torch.from_numpy(training_mean([train_data]))
+    torch.manual_seed(int(value(cfg, "seed")))  # the initial weights follow `seed` (under DDP, rank 0's are broadcast)
     model = build(cfg, "model")
     checkpoint_dir = checkpoint_folder(cfg)
     config = train_config(cfg, checkpoint_dir)
+    if rank != 0:  # another torchrun rank: trains alongside rank 0, which alone tracks, prints and checkpoints
+        return follower_summary(train(model, train_data, val_data, mean, config), rank)
     run_id_file = checkpoint_dir / RUN_ID_FILE
     run_id = run_id_file.read_text().strip() if config.resume and run_id_file.is_file() else None
     digest = dataset_digest(train_dirs + val_dirs)
@@ -234,6 +255,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         "best_val_loss": result.best_val_loss,
         "mean_motion_val_loss": result.mean_motion_val_loss,
         "beta_final": result.beta_final,
+        "best_relative_score": relative_score(result),
         "best_checkpoint": str(result.best_checkpoint),
         "tracking_uri": uri,
     }
@@ -247,8 +269,11 @@ def main(cfg: DictConfig) -> float:
         job_failure(f"endovo-train: error: {exc}", 2)  # exits; raises instead in a sweep job (the others go on)
     except NonFiniteLossError as exc:
         job_failure(f"endovo-train: error: {exc}", 3)
-    print(json.dumps(summary, indent=2))
-    return float(summary["best_val_loss"])  # the objective of sweeps
+    if is_rank_zero():  # torchrun's other ranks stay quiet
+        print(json.dumps(summary, indent=2))
+    # the objective of sweeps: beta-free (val_t and val_q each relative to the mean-motion predictor), since
+    # val/loss = val_t + beta * val_q grows with beta whatever the model and would always favour the smallest
+    return float(summary["best_relative_score"])
 
 
 if __name__ == "__main__":

@@ -1,9 +1,9 @@
 # Optuna search over the loss weight beta (hydra-optuna-sweeper, seeded TPE sampler):
 #   endovo-train -m hydra/sweeper=optuna_beta experiment=real_endovo
 #   endovo-train -m hydra/sweeper=optuna_beta hydra.sweeper.n_trials=40 'hydra.sweeper.params.model.dropout=interval(0.2,0.6)'
-# The objective is what endovo-train returns: val/best_loss, the best epoch's validation loss val_t + beta * val_q.
-# That loss contains beta itself, so across betas it favours the small ones: read the trials with their evaluation
-# (make sweep-beta reports test RMSE per beta), or search other keys at a fixed beta, where val/best_loss compares.
+# The objective is what endovo-train returns: val/best_relative_score, the best epoch's val_t / val_t(mean motion)
+# + val_q / val_q(mean motion) (2.0 for predicting the mean motion). It is beta-free, so trials with different
+# betas compare (val/best_loss = val_t + beta * val_q would always favour the smallest beta).
 # Each trial is a child run of the sweep's MLflow parent (bench/sweep.py); the best trial is written to
 # <sweep dir>/optimization_results.yaml. Extends the plugin's own `optuna` config (hydra/sweeper=optuna).
 # Trials run one after another (n_jobs is the batch size handed to the launcher); with hydra/launcher=parallel and
