@@ -24,7 +24,7 @@ from bench.report import ReportError
 from endovo.data.errors import DatasetError
 from endovo.train import NonFiniteLossError
 
-EXPERIMENTS = ("sim_endovo", "real_endovo", "googlenet", "resnet50")
+EXPERIMENTS = ("real_endovo", "sim_endovo", "googlenet", "resnet50")
 # keys every stage understands; anything else goes to one stage through a `train.` / `evaluate.` prefix
 SHARED_KEYS = ("data_root", "tracking.uri", "workers", "progress")
 
