@@ -113,8 +113,19 @@ def test_an_interrupted_run_ends_killed_and_resumes(data_root: Path, tmp_path: P
     args = overrides(data_root, tmp_path, "profile.train.epochs=40", "profile.train.windows_per_epoch=8")
     process = subprocess.Popen([str(TRAIN), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     last = tmp_path / "ckpt" / "last.pt"
+
+    def first_epoch_logged() -> bool:
+        """last.pt is written just before the epoch's metrics are logged: wait for both, then interrupt."""
+        if not last.exists() or not (tmp_path / "mlflow.db").exists():
+            return False
+        try:
+            client, found = latest_run(tmp_path, "real_endovo")
+        except AssertionError:
+            return False
+        return len(client.get_metric_history(found.info.run_id, "train/loss")) >= 1
+
     deadline = time.time() + 120
-    while not last.exists() and time.time() < deadline and process.poll() is None:
+    while not first_epoch_logged() and time.time() < deadline and process.poll() is None:
         time.sleep(0.2)
     assert last.exists(), process.communicate()[1][-2000:]
     process.send_signal(signal.SIGTERM)
