@@ -11,7 +11,12 @@ baseline.py    the configured baseline (conf/baseline/orbslam3.yaml)
 from baselines.orbslam3.baseline import ConfigValueError, OrbSlam3Baseline
 from baselines.orbslam3.runner import SequenceResult, run_sequence, run_worker
 from baselines.orbslam3.settings import ExtractorParams, SettingsError, write_settings
-from baselines.orbslam3.vocabulary import VocabularyError, VocabularyParams, check_vocabulary, ensure_vocabulary
+from baselines.orbslam3.vocabulary import (
+    VocabularyError,
+    VocabularyParams,
+    check_vocabulary,
+    ensure_vocabulary,
+)
 
 __all__ = [
     "ConfigValueError", "ExtractorParams", "OrbSlam3Baseline", "SequenceResult", "SettingsError", "VocabularyError",

@@ -14,7 +14,12 @@ from typing import Any, Iterable, Mapping
 
 from baselines.orbslam3.runner import SequenceResult, run_sequence
 from baselines.orbslam3.settings import ExtractorParams, SettingsError
-from baselines.orbslam3.vocabulary import VocabularyError, VocabularyParams, check_vocabulary, ensure_vocabulary
+from baselines.orbslam3.vocabulary import (
+    VocabularyError,
+    VocabularyParams,
+    check_vocabulary,
+    ensure_vocabulary,
+)
 
 CONFIG_KEYS = {"name", "kind", "vocabulary", "vocabulary_build", "extractor", "timeout_s"}
 

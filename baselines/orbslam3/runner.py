@@ -26,11 +26,16 @@ from typing import Any
 
 import numpy as np
 
+from baselines.orbslam3.protocol import (
+    EXIT_BAD_INPUT,
+    EXIT_SLAM_ERROR,
+    PARENT_PID_ENV,
+    STATS_FILE,
+    TRAJECTORY_FILE,
+    WORKER_MODULE,
+)
 from baselines.orbslam3.settings import ExtractorParams, SettingsError, write_settings
 from baselines.orbslam3.vocabulary import VocabularyError, check_vocabulary
-from baselines.orbslam3.protocol import (
-    EXIT_BAD_INPUT, EXIT_SLAM_ERROR, PARENT_PID_ENV, STATS_FILE, TRAJECTORY_FILE, WORKER_MODULE,
-)
 from endovo.data.errors import DatasetError
 from endovo.data.format import read_camera_yaml
 from endovo.trajectory import Trajectory

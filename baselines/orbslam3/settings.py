@@ -5,11 +5,14 @@ calls exit(-1) on a missing key or on a value of the wrong type: `Camera.fps` mu
 intrinsics and `ORBextractor.scaleFactor` real numbers. So every value is written with the type ORB-SLAM3
 expects, distortion as OpenCV's radtan k1 k2 p1 p2 k3 (ORB-SLAM3 undistorts keypoints with it).
 
-The extractor defaults suit our small images (cpu profile 128x128, smoke 48x48). ORB-SLAM3's thresholds are in
-pixels and made for 640x480 (a 15 px search window, a 100 px initialisation window), so at 128 px they are
-coarse: upscaling by 2 inside ORB-SLAM3 (`Camera.newWidth`/`newHeight`, intrinsics scaled with it) made its
-trajectories on a textured test scene ten times more accurate. Its extractor ignores a 16-pixel border at every
-pyramid level and works in 35-pixel cells, so only a few pyramid levels fit (see `pyramid_levels`).
+The extractor defaults suit our small images (cpu profile 128x128, smoke 48x48), as measured on the cpu
+profile's validation sequences and on the textured scene of tests/test_orbslam3.py. ORB-SLAM3's thresholds are
+in pixels and made for 640x480 (a 15 px tracking search window, a 100 px initialisation window), so at 128 px
+they are coarse: on the textured scene its trajectory error was 19 % of the path at native size and 1.5-2 %
+upscaled by 1.5 (`Camera.newWidth`/`newHeight`: ORB-SLAM3 resizes and scales the intrinsics). Upscaling smooths
+the image, though, and on low-texture tissue FAST then finds too few corners (coverage 0.07 at 2x with
+iniThFAST 12), so the default is 1.5x with low FAST thresholds (5 / 2). The extractor ignores a 16-pixel border
+at every pyramid level and works in 35-pixel cells, so only a few pyramid levels fit (see `pyramid_levels`).
 """
 
 from __future__ import annotations
@@ -21,7 +24,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from endovo.camera import CameraModel
-
 
 ORB_BORDER = 16    # ORBextractor: keypoints are searched EDGE_THRESHOLD - 3 = 16 pixels inside each level's edge
 ORB_CELL = 35      # ORBextractor's FAST cell size; a level narrower than border + one cell yields nothing
@@ -39,9 +41,9 @@ class ExtractorParams:
     n_features: int = 1000
     scale_factor: float = 1.2
     n_levels: int = 4
-    ini_th_fast: int = 12
-    min_th_fast: int = 4
-    upscale: float = 2.0
+    ini_th_fast: int = 5
+    min_th_fast: int = 2
+    upscale: float = 1.5
 
     def __post_init__(self) -> None:
         checks = {
@@ -62,7 +64,7 @@ def _real(x: float) -> str:
     if not math.isfinite(x):
         raise SettingsError(f"non-finite value {x!r} in the ORB-SLAM3 settings")
     text = format(float(x), ".12g")
-    return text if any(c in text for c in ".eEn") else text + ".0"
+    return text if any(c in text for c in ".eE") else text + ".0"
 
 
 def pyramid_levels(camera: CameraModel, extractor: ExtractorParams) -> int:

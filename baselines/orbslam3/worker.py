@@ -19,8 +19,8 @@ from __future__ import annotations
 import argparse
 import ctypes
 import json
-import signal
 import os
+import signal
 import sys
 import time
 import uuid
@@ -29,7 +29,13 @@ from typing import Any
 
 import numpy as np
 
-from baselines.orbslam3.protocol import EXIT_BAD_INPUT, EXIT_SLAM_ERROR, PARENT_PID_ENV, STATS_FILE, TRAJECTORY_FILE
+from baselines.orbslam3.protocol import (
+    EXIT_BAD_INPUT,
+    EXIT_SLAM_ERROR,
+    PARENT_PID_ENV,
+    STATS_FILE,
+    TRAJECTORY_FILE,
+)
 from endovo.data.errors import DatasetError
 from endovo.data.format import read_sequence
 from endovo.data.tum import write_tum_trajectory

@@ -17,7 +17,7 @@ extractor:              # ORB-SLAM3's ORBextractor.*; suited to 128-pixel frames
   n_features: 1000
   scale_factor: 1.2
   n_levels: 4           # an upper limit: levels too small for ORB-SLAM's 16 px border + 35 px cell are dropped
-  ini_th_fast: 8        # low: endoscopic tissue has little texture
-  min_th_fast: 3
+  ini_th_fast: 5        # low: endoscopic tissue has little texture
+  min_th_fast: 2
   upscale: 1.5          # resized inside ORB-SLAM3 (Camera.newWidth/newHeight): at 128 px its pixel thresholds are coarse
 timeout_s: 600          # per sequence, vocabulary loading included
