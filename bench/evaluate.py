@@ -38,7 +38,7 @@ from baselines.orbslam3.baseline import ConfigValueError, OrbSlam3Baseline
 from baselines.trivial import TRIVIAL_METHODS, mean_training_motion, trivial_relative_poses
 from bench.config import ConfigError, value
 from bench.generate import generate_simulated
-from bench.paths import CONFIG_DIR, PROJECT_ROOT, resolve_path
+from bench.paths import CONFIG_DIR, resolve_path
 from bench.tracking import ensure_experiment, standard_tags, tracked_run, tracking_uri
 from bench.train import dataset_digest
 from endovo.data.errors import DatasetError
@@ -191,7 +191,7 @@ def load_model(checkpoint_path: Path) -> tuple[torch.nn.Module, dict[str, Any]]:
 
 
 def run_learned(spec: dict[str, Any], name: str, tests: list[TestSequence], uri: str, profile: str,
-                cache_dir: Path, work_dir: Path) -> MethodOutput:
+                cache_dir: Path, work_dir: Path, progress: bool = True) -> MethodOutput:
     checkpoint, training_run = learned_checkpoint(spec, name, uri, profile, work_dir)
     model, state = load_model(checkpoint)
     pre = state["extra"]["preprocess"]
@@ -204,7 +204,7 @@ def run_learned(spec: dict[str, Any], name: str, tests: list[TestSequence], uri:
     frames = RGBDWindows([t.path for t in tests], preprocess, window=2, stride=1, cache_dir=cache_dir, progress=False)
     output = MethodOutput(tags={"checkpoint": str(checkpoint), **({"training_run_id": training_run} if training_run else {})})
     output.tags["lstm_reset_every"] = str(reset_every)
-    for index, test in enumerate(tqdm(tests, desc=f"{name}", unit="seq", leave=False)):
+    for index, test in enumerate(tqdm(tests, desc=f"{name}", unit="seq", leave=False, disable=not progress)):
         prediction = predict_relative_poses(model, np.asarray(frames.rgbd(index)), state["mean"],
                                             float(state["translation_scale"]), reset_every=reset_every)
         gt = test.ground_truth
@@ -230,14 +230,14 @@ def run_trivial(spec: dict[str, Any], name: str, tests: list[TestSequence], trai
 
 
 def run_slam(spec: dict[str, Any], name: str, tests: list[TestSequence], train_dirs: list[Path],
-             cache_dir: Path, work_dir: Path) -> MethodOutput:
+             cache_dir: Path, work_dir: Path, progress: bool = True) -> MethodOutput:
     try:
         baseline = OrbSlam3Baseline.from_config(dict(spec.get("baseline") or {}))
         vocabulary = baseline.prepare_vocabulary(train_dirs, cache_dir / "orbslam3")
     except ConfigValueError as exc:
         raise ConfigError(f"config key methods.{name}.{exc}") from None
     output = MethodOutput(tags={"vocabulary": str(vocabulary)})
-    for test in tqdm(tests, desc=name, unit="seq", leave=False):
+    for test in tqdm(tests, desc=name, unit="seq", leave=False, disable=not progress):
         result = baseline.run(test.path, work_dir / name / test.name, vocabulary)
         output.stats[test.name] = dict(result.stats)
         if not result.ok:
@@ -400,6 +400,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     study = str(value(cfg, "study"))
     uri = tracking_uri(value(cfg, "tracking.uri"))
     work_dir = resolve_path(str(value(cfg, "work_dir")))
+    progress = bool(value(cfg, "progress"))
     test_digest = dataset_digest(test_dirs)
     ensure_experiment(study, uri)
     summary: dict[str, Any] = {"study": study, "tracking_uri": uri, "methods": {}}
@@ -419,11 +420,11 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         tags.update(study=study, kind=spec["kind"], alignment=spec["alignment"], run_type="evaluation", eval_key=key)
         with tracked_run(uri, study, name, tags) as active:
             if spec["kind"] == "learned":
-                output = run_learned(spec, name, tests, uri, profile, cache_dir, work_dir)
+                output = run_learned(spec, name, tests, uri, profile, cache_dir, work_dir, progress)
             elif spec["kind"] == "trivial":
                 output = run_trivial(spec, name, tests, train_dirs)
             elif spec["kind"] == "slam":
-                output = run_slam(spec, name, tests, train_dirs, cache_dir, work_dir)
+                output = run_slam(spec, name, tests, train_dirs, cache_dir, work_dir, progress)
             else:
                 output = run_import(spec, name, tests)
             mlflow.set_tags(output.tags)
