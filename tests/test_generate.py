@@ -332,15 +332,39 @@ INTERRUPTIBLE = [
     "~data.datasets.phantom",
     "~data.cameras.potensic_mini",
     "~data.cameras.misumi_v5506",
-    "workers=1",
 ]
 
 
-def test_killed_run_leaves_no_half_sequence_and_a_rerun_completes(tmp_path: Path) -> None:
-    """SIGKILL mid-build (some sequences done, one being written): nothing half-written is visible; rerun heals."""
+def busy_processes_in(folder: Path, window_s: float = 1.0) -> list[int]:
+    """Processes whose working directory is `folder` (a run's workers inherit its cwd) that used CPU time
+    during `window_s`: idle orphans blocked on the dead pool's pipes are harmless, rendering ones are not."""
+    def cpu_ticks() -> dict[int, int]:
+        ticks = {}
+        for entry in Path("/proc").iterdir():
+            if entry.name.isdigit():
+                try:
+                    if Path(os.readlink(entry / "cwd")) == folder:
+                        fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+                        ticks[int(entry.name)] = int(fields[11]) + int(fields[12])
+                except (OSError, ValueError, IndexError):
+                    continue
+        return ticks
+
+    before = cpu_ticks()
+    time.sleep(window_s)
+    after = cpu_ticks()
+    return [pid for pid, t in after.items() if t - before.get(pid, t) > 10]
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_killed_run_leaves_no_half_sequence_and_a_rerun_completes(workers: int, tmp_path: Path) -> None:
+    """SIGKILL mid-build (some sequences done, one being written): nothing half-written is visible; rerun heals.
+    In-process (1 worker) the half-written sequence stays as a .partial folder for the rerun to remove; a pool
+    worker notices its launcher is gone, stops, and removes its own partial folder."""
     data_root = tmp_path / "data"
     env = {k: v for k, v in os.environ.items() if k not in ("ENDOVO_DATA", "HYDRA_FULL_ERROR")}
-    args = [str(GENERATE), *INTERRUPTIBLE, f"data_root={data_root}", "progress=false", f"hydra.run.dir={tmp_path / 'h'}"]
+    args = [str(GENERATE), *INTERRUPTIBLE, f"workers={workers}", f"data_root={data_root}", "progress=false",
+            f"hydra.run.dir={tmp_path / 'h'}"]
     stderr_path = tmp_path / "stderr.txt"
     with stderr_path.open("w") as stderr:
         process = subprocess.Popen(args, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=stderr)
@@ -358,17 +382,23 @@ def test_killed_run_leaves_no_half_sequence_and_a_rerun_completes(tmp_path: Path
                 process.wait()
     message = f"the run ended before it could be killed:\n{stderr_path.read_text()}"
     assert process.returncode == -signal.SIGKILL, message
+    # its pool workers stop rendering by themselves: no process in its folder uses the CPU for long after it
+    deadline = time.monotonic() + 30
+    while busy_processes_in(tmp_path) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    assert not busy_processes_in(tmp_path), f"processes kept working after the killed run: {busy_processes_in(tmp_path)}"
 
     specs = specs_for(INTERRUPTIBLE)
     visible = sequence_dirs(data_root)
-    assert partial_dirs(data_root), "the kill should have caught a sequence being written"
+    if workers == 1:
+        assert partial_dirs(data_root), "the kill should have caught a sequence being written"
     assert 1 <= len(visible) < len(specs)
     for folder in visible:  # whatever is visible is whole
         assert (folder / "meta.json").is_file() and is_complete(folder) and verify_digest(folder)
     done_before = mtimes(data_root)
 
     summary = summary_of(cli(INTERRUPTIBLE, data_root, tmp_path))
-    assert summary["removed_partials"] >= 1
+    assert summary["removed_partials"] >= (1 if workers == 1 else 0)
     assert summary["skipped"] == len(visible) and summary["generated"] == len(specs) - len(visible)
     assert not partial_dirs(data_root)
     for spec in specs:

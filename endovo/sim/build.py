@@ -68,9 +68,14 @@ def generate_sequences(specs: list[SequenceSpec], data_root: str, progress_queue
     """Worker-process entry: render sequences of one organ, reporting frames through the queue in batches."""
     cv2.setNumThreads(1)  # one process per core: OpenCV's own threads would only compete
     pending = 0
+    parent = os.getppid()
 
     def on_frame(index: int) -> None:
         nonlocal pending
+        if os.getppid() != parent:
+            # the launching process was killed (a pool does not take its workers with it): stop rendering, so
+            # that an orphan neither burns the CPU nor renames a sequence into place behind a newer run's back
+            raise SystemExit(f"endovo-generate worker {os.getpid()}: the launching process is gone; stopping")
         pending += 1
         if progress_queue is not None and pending >= PROGRESS_EVERY:
             progress_queue.put(pending)
