@@ -44,14 +44,14 @@ from bench.train import dataset_digest
 from endovo.data.errors import DatasetError
 from endovo.data.format import list_sequences, read_meta, read_sequence
 from endovo.data.torch_dataset import relative_pose_targets
-from endovo.evaluate import ALIGNMENTS, EvaluationError, EvaluationResult, evaluate, results_to_frame
+from endovo.evaluate import ALIGNMENTS, EvaluationError, EvaluationResult, associate, evaluate, results_to_frame
 from endovo.predict import predict_relative_poses, trajectory_from_relatives
 from endovo.preprocess import PreprocessConfig, RGBDWindows
 from endovo.train import load_checkpoint
 from endovo.trajectory import Trajectory
 
 KINDS = ("learned", "trivial", "slam", "import")
-EVALUATION_VERSION = 1  # part of every evaluation key: bump when scoring changes
+EVALUATION_VERSION = 2  # part of every evaluation key: bump when scoring changes (2: unscorable alignments keep their coverage)
 
 
 @dataclass
@@ -275,10 +275,12 @@ def run_import(spec: dict[str, Any], name: str, tests: list[TestSequence]) -> Me
 # ---------------------------------------------------------------------------------------------- scoring
 
 
-def failure_rows(method: str, test: TestSequence, alignment: str, estimated: int) -> pd.DataFrame:
-    """A sequence the method gave no usable trajectory for: counted with coverage 0, errors missing (NaN)."""
+def failure_rows(method: str, test: TestSequence, alignment: str, estimated: int, coverage: float = 0.0) -> pd.DataFrame:
+    """A sequence the method gave no usable trajectory for (coverage 0), or one whose estimate could not be
+    scored under this alignment (e.g. Umeyama on a degenerate, nearly motionless path: its real coverage):
+    errors missing (NaN), counted by the report."""
     rows = [
-        (method, test.name, test.trajectory_class, test.camera, alignment, "coverage", math.nan, 0.0, "fraction"),
+        (method, test.name, test.trajectory_class, test.camera, alignment, "coverage", math.nan, coverage, "fraction"),
         (method, test.name, test.trajectory_class, test.camera, alignment, "gt_frames", math.nan, float(test.num_frames), "frames"),
         (method, test.name, test.trajectory_class, test.camera, alignment, "estimated_frames", math.nan, float(estimated), "frames"),
         (method, test.name, test.trajectory_class, test.camera, alignment, "ate_rmse", math.nan, math.nan, "mm"),
@@ -309,7 +311,11 @@ def score_method(name: str, output: MethodOutput, tests: list[TestSequence], ali
                 frames.append(results_to_frame([result]))
             except EvaluationError as exc:
                 errors[f"{test.name} ({alignment})"] = str(exc)
-                frames.append(failure_rows(name, test, alignment, len(estimate)))
+                try:
+                    coverage = associate(test.ground_truth, estimate, sequence=test.name).coverage.fraction
+                except EvaluationError:
+                    coverage = 0.0
+                frames.append(failure_rows(name, test, alignment, len(estimate), coverage))
     return pd.concat(frames, ignore_index=True), errors
 
 

@@ -273,7 +273,7 @@ def main(cfg: DictConfig) -> float:
         print(json.dumps(summary, indent=2))
     # the objective of sweeps: beta-free (val_t and val_q each relative to the mean-motion predictor), since
     # val/loss = val_t + beta * val_q grows with beta whatever the model and would always favour the smallest
-    return float(summary["best_relative_score"])
+    return float(summary.get("best_relative_score", float("nan")))  # torchrun's other ranks have no score
 
 
 if __name__ == "__main__":
