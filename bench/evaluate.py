@@ -40,9 +40,9 @@ from bench.config import ConfigError, value
 from bench.generate import generate_simulated
 from bench.paths import CONFIG_DIR, resolve_path
 from bench.tracking import ensure_experiment, standard_tags, tracked_run, tracking_uri
-from bench.train import dataset_digest
+from bench.train import dataset_digest, split_folders
 from endovo.data.errors import DatasetError
-from endovo.data.format import list_sequences, read_meta, read_sequence
+from endovo.data.format import read_meta, read_sequence
 from endovo.data.torch_dataset import relative_pose_targets
 from endovo.evaluate import ALIGNMENTS, EvaluationError, EvaluationResult, associate, evaluate, results_to_frame
 from endovo.predict import predict_relative_poses, trajectory_from_relatives
@@ -78,26 +78,6 @@ class MethodOutput:
 
 
 # ---------------------------------------------------------------------------------------------- inputs
-
-
-def split_dirs(cfg: DictConfig, data_root: Path, key: str, allow_test: bool) -> list[Path]:
-    """Sequence folders of the `<dataset>/<split>` entries at `key` (test splits only where allowed)."""
-    entries = value(cfg, key)
-    if not isinstance(entries, list) or not entries:
-        raise ConfigError(f"config key {key}: expected a non-empty list of <dataset>/<split>, got {entries!r}")
-    folders: list[Path] = []
-    for entry in entries:
-        parts = str(entry).split("/")
-        if len(parts) != 2:
-            raise ConfigError(f"config key {key}: {entry!r} is not <dataset>/<split>")
-        if parts[1] == "test" and not allow_test:
-            raise ConfigError(f"config key {key}: {entry!r} is a test split; baselines never learn from test organs")
-        split_dir = data_root / str(value(cfg, "profile.name")) / parts[0] / parts[1]
-        found = list_sequences(split_dir)
-        if not found:
-            raise DatasetError(split_dir, f"no complete sequences (config key {key}); run endovo-generate for this profile")
-        folders += found
-    return folders
 
 
 def load_test_sequences(folders: list[Path]) -> list[TestSequence]:
@@ -395,8 +375,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     data_root = resolve_path(str(value(cfg, "data_root")))
     profile = str(value(cfg, "profile.name"))
     generate_simulated(cfg, data_root, seed_key="data_seed")  # cached: no work when the data exists
-    test_dirs = split_dirs(cfg, data_root, "test_data", allow_test=True)
-    train_dirs = split_dirs(cfg, data_root, "baseline_train_data", allow_test=False)
+    test_dirs = split_folders(cfg, data_root, "test_data", allow_test=True)
+    train_dirs = split_folders(cfg, data_root, "baseline_train_data")
     tests = load_test_sequences(test_dirs)
     lengths = [float(x) for x in value(cfg, "lengths_mm")]
     if not lengths or any(not (x > 0) or x != int(x) for x in lengths):

@@ -33,8 +33,9 @@ from endovo.train import EpochRecord, NonFiniteLossError, TrainConfig, TrainResu
 RUN_ID_FILE = "mlflow_run_id"
 
 
-def split_folders(cfg: DictConfig, data_root: Path, key: str) -> list[Path]:
-    """Sequence folders of the `<dataset>/<split>` entries at config key `key`; test splits are refused."""
+def split_folders(cfg: DictConfig, data_root: Path, key: str, allow_test: bool = False) -> list[Path]:
+    """Sequence folders of the `<dataset>/<split>` entries at config key `key`; test splits are refused unless
+    `allow_test` (the evaluation's own test data)."""
     entries = value(cfg, key)
     if not isinstance(entries, list) or not entries:
         raise ConfigError(f"config key {key}: expected a non-empty list of <dataset>/<split>, got {entries!r}")
@@ -43,8 +44,8 @@ def split_folders(cfg: DictConfig, data_root: Path, key: str) -> list[Path]:
         parts = str(entry).split("/")
         if len(parts) != 2:
             raise ConfigError(f"config key {key}: {entry!r} is not <dataset>/<split>")
-        if parts[1] == "test":
-            raise ConfigError(f"config key {key}: {entry!r} is a test split; training and validation never see test organs")
+        if parts[1] == "test" and not allow_test:
+            raise ConfigError(f"config key {key}: {entry!r} is a test split; training, validation and baselines never see test organs")
         split_dir = data_root / str(value(cfg, "profile.name")) / parts[0] / parts[1]
         found = list_sequences(split_dir)
         if not found:

@@ -112,3 +112,16 @@ def test_an_imported_slam_output_is_scored_with_sim3(reproduced: tuple[Path, sub
     failed = evaluate_import(root, tmp_path, "force=true")
     assert failed.returncode == 2
     assert f"{broken}:4" in failed.stderr and "columns" in failed.stderr
+
+
+def test_baselines_never_learn_from_test_organs(reproduced: tuple[Path, subprocess.CompletedProcess]) -> None:
+    """constant_velocity's mean motion and ORB-SLAM3's vocabulary come from training splits only."""
+    root, _ = reproduced
+    args = [
+        str(Path(sys.executable).with_name("endovo-evaluate")), "profile=smoke", f"data_root={root / 'data'}",
+        f"tracking.uri=sqlite:///{root / 'mlflow.db'}", f"work_dir={root / 'work'}", "study=leak", "progress=false",
+        "baseline_train_data=[ex_vivo/test]", "run_methods=[constant_velocity]",
+    ]
+    done = subprocess.run(args, cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2
+    assert "baseline_train_data" in done.stderr and "test split" in done.stderr

@@ -88,13 +88,28 @@ def summary_of(result: subprocess.CompletedProcess) -> dict:
     return json.loads(result.stdout)
 
 
+def _folders(root: Path) -> list[Path]:
+    """Every folder below root, tolerating folders that a running generator renames away mid-walk."""
+    found: list[Path] = []
+    stack = [root]
+    while stack:
+        folder = stack.pop()
+        try:
+            children = [Path(entry.path) for entry in os.scandir(folder) if entry.is_dir(follow_symlinks=False)]
+        except FileNotFoundError:
+            continue
+        found += children
+        stack += children
+    return found
+
+
 def sequence_dirs(root: Path) -> list[Path]:
     """Visible folders directly inside a split folder: what a reader would take for sequences."""
-    return sorted(p for p in root.rglob("*") if p.is_dir() and p.parent.name in SPLITS and not p.name.startswith("."))
+    return sorted(p for p in _folders(root) if p.parent.name in SPLITS and not p.name.startswith("."))
 
 
 def partial_dirs(root: Path) -> list[Path]:
-    return sorted(p for p in root.rglob(f".*{PARTIAL_MARKER}*") if p.is_dir())
+    return sorted(p for p in _folders(root) if p.name.startswith(".") and PARTIAL_MARKER in p.name)
 
 
 def mtimes(root: Path, skip: tuple[str, ...] = ()) -> dict[str, int]:
