@@ -7,6 +7,12 @@ from pathlib import Path
 import pytest
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+# A tiny EndoVO (seconds per epoch on the smoke profile) for tests of the training machinery, not of learning.
+TINY_NETWORK = [
+    "model.lstm_hidden=32",
+    "model.stem_channels=[8,16]",
+    "model.inception_widths=[[8,8,8,4,4,4],[8,8,8,4,4,4],[8,8,8,4,4,4]]",
+]
 
 
 @pytest.fixture
@@ -23,3 +29,14 @@ def smoke_cfg():
     from bench.config import compose_config
 
     return compose_config("generate", ["profile=smoke"])
+
+
+@pytest.fixture(scope="session")
+def data_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The smoke profile's datasets, generated once per test session (training tests only read them)."""
+    from bench.config import compose_config
+    from bench.generate import run as generate
+
+    root = tmp_path_factory.mktemp("smoke-data")
+    generate(compose_config("generate", ["profile=smoke", f"data_root={root}", "progress=false"]))
+    return root

@@ -24,6 +24,8 @@ from hydra.utils import instantiate
 from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 
+from conftest import TINY_NETWORK
+
 from bench.config import ConfigError, compose_config
 from bench.distributed import launch_rank
 from bench.train import run, train_config, training_key
@@ -35,22 +37,11 @@ TORCHRUN = Path(sys.executable).with_name("torchrun")
 RELATIVE_TOLERANCE = 0.03
 SMALL = [
     "profile=smoke",
-    "model.lstm_hidden=32",
-    "model.stem_channels=[8,16]",
-    "model.inception_widths=[[8,8,8,4,4,4],[8,8,8,4,4,4],[8,8,8,4,4,4]]",
+    *TINY_NETWORK,
     "loss.beta=1",  # a fixed weighting: with auto, beta follows the (per-epoch) loss ratio and amplifies noise
     "progress=false",
 ]
 EXPERIMENT = "real_endovo"
-
-
-@pytest.fixture(scope="module")
-def data_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("data")
-    from bench.generate import run as generate
-
-    generate(compose_config("generate", ["profile=smoke", f"data_root={root}", "progress=false"]))
-    return root
 
 
 def overrides(data_root: Path, folder: Path, *extra: str) -> list[str]:

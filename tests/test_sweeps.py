@@ -20,29 +20,19 @@ from omegaconf import DictConfig
 
 import bench.paths  # noqa: F401  (registers the project_root resolver)
 from bench import sweep_report
-from bench.config import compose_config
+from conftest import TINY_NETWORK
+
 from bench.mlflow_server import MlflowServer, mlflow_server
 from bench.paths import CONFIG_DIR
 from bench.sweep import MlflowSweepCallback, runs_jobs_in_parallel, single_file_store, summarise
 
 TRAIN = Path(sys.executable).with_name("endovo-train")
 TINY = [
-    "model.lstm_hidden=32",
-    "model.stem_channels=[8,16]",
-    "model.inception_widths=[[8,8,8,4,4,4],[8,8,8,4,4,4],[8,8,8,4,4,4]]",
+    *TINY_NETWORK,
     "profile.train.epochs=1",
     "progress=false",
 ]
 SWEEP_ID = "test-beta-sweep"
-
-
-@pytest.fixture(scope="module")
-def data_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("data")
-    from bench.generate import run as generate
-
-    generate(compose_config("generate", ["profile=smoke", f"data_root={root}", "progress=false"]))
-    return root
 
 
 @pytest.fixture(scope="module")

@@ -13,6 +13,8 @@ import numpy as np
 import pytest
 from mlflow.tracking import MlflowClient
 
+from conftest import TINY_NETWORK
+
 from bench.config import ConfigError, compose_config
 from bench.train import run, split_folders
 from endovo.preprocess import PreprocessConfig, RGBDWindows, training_mean
@@ -20,20 +22,9 @@ from endovo.preprocess import PreprocessConfig, RGBDWindows, training_mean
 TRAIN = Path(sys.executable).with_name("endovo-train")
 SMALL = [
     "profile=smoke",
-    "model.lstm_hidden=32",
-    "model.stem_channels=[8,16]",
-    "model.inception_widths=[[8,8,8,4,4,4],[8,8,8,4,4,4],[8,8,8,4,4,4]]",
+    *TINY_NETWORK,
     "progress=false",
 ]
-
-
-@pytest.fixture(scope="module")
-def data_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("data")
-    from bench.generate import run as generate
-
-    generate(compose_config("generate", ["profile=smoke", f"data_root={root}", "progress=false"]))
-    return root
 
 
 def overrides(data_root: Path, tmp_path: Path, *extra: str) -> list[str]:
