@@ -141,22 +141,27 @@ def find_training_run(uri: str, experiment: str, profile: str) -> mlflow.entitie
     return runs[0]
 
 
-def learned_checkpoint(spec: dict[str, Any], name: str, uri: str, profile: str, work_dir: Path) -> tuple[Path, str | None]:
-    """(local best checkpoint, training run id or None) of a learned method."""
+def training_run_of(spec: dict[str, Any], name: str, uri: str, profile: str) -> str | None:
+    """The id of the training run a learned method is evaluated from (None with an explicit checkpoint)."""
     if spec.get("checkpoint"):
-        path = resolve_path(str(spec["checkpoint"]))
-        if not path.is_file():
-            raise ConfigError(f"config key methods.{name}.checkpoint: {path} does not exist")
-        return path, None
+        return None
     experiment = spec.get("experiment")
     if not experiment:
         raise ConfigError(f"config key methods.{name}: a learned method needs `experiment` or `checkpoint`")
-    run = find_training_run(uri, str(experiment), profile)
-    target = work_dir / "training" / run.info.run_id
+    return find_training_run(uri, str(experiment), profile).info.run_id
+
+
+def learned_checkpoint(spec: dict[str, Any], name: str, training_run: str | None, uri: str, work_dir: Path) -> Path:
+    """The local best checkpoint of a learned method: its `checkpoint`, or its training run's artifact."""
+    if training_run is None:
+        path = resolve_path(str(spec["checkpoint"]))
+        if not path.is_file():
+            raise ConfigError(f"config key methods.{name}.checkpoint: {path} does not exist")
+        return path
+    target = work_dir / "training" / training_run
     target.mkdir(parents=True, exist_ok=True)
-    local = mlflow.artifacts.download_artifacts(run_id=run.info.run_id, artifact_path="checkpoints/best.pt",
-                                                dst_path=str(target), tracking_uri=uri)
-    return Path(local), run.info.run_id
+    return Path(mlflow.artifacts.download_artifacts(run_id=training_run, artifact_path="checkpoints/best.pt",
+                                                    dst_path=str(target), tracking_uri=uri))
 
 
 def load_model(checkpoint_path: Path) -> tuple[torch.nn.Module, dict[str, Any]]:
@@ -170,9 +175,9 @@ def load_model(checkpoint_path: Path) -> tuple[torch.nn.Module, dict[str, Any]]:
     return model, state
 
 
-def run_learned(spec: dict[str, Any], name: str, tests: list[TestSequence], uri: str, profile: str,
+def run_learned(spec: dict[str, Any], name: str, tests: list[TestSequence], training_run: str | None, uri: str,
                 cache_dir: Path, work_dir: Path, progress: bool = True) -> MethodOutput:
-    checkpoint, training_run = learned_checkpoint(spec, name, uri, profile, work_dir)
+    checkpoint = learned_checkpoint(spec, name, training_run, uri, work_dir)
     model, state = load_model(checkpoint)
     pre = state["extra"]["preprocess"]
     preprocess = PreprocessConfig(image_size=tuple(pre["image_size"]), sfs_iterations=int(pre["sfs_iterations"]),
@@ -391,9 +396,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     ensure_experiment(study, uri)
     summary: dict[str, Any] = {"study": study, "tracking_uri": uri, "methods": {}}
     for name, spec in method_specs(cfg).items():
-        training_run = None
-        if spec["kind"] == "learned" and not spec.get("checkpoint"):
-            training_run = find_training_run(uri, str(spec.get("experiment")), profile).info.run_id
+        training_run = training_run_of(spec, name, uri, profile) if spec["kind"] == "learned" else None
         alignments = [spec["alignment"]] + [a for a in alignments_extra if a != spec["alignment"]]
         key = evaluation_key(name, spec, {"tests": test_digest, "lengths": lengths, "alignments": alignments,
                                           "training_run": training_run, "train": dataset_digest(train_dirs)})
@@ -406,7 +409,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         tags.update(study=study, kind=spec["kind"], alignment=spec["alignment"], run_type="evaluation", eval_key=key)
         with tracked_run(uri, study, name, tags) as active:
             if spec["kind"] == "learned":
-                output = run_learned(spec, name, tests, uri, profile, cache_dir, work_dir, progress)
+                output = run_learned(spec, name, tests, training_run, uri, cache_dir, work_dir, progress)
             elif spec["kind"] == "trivial":
                 output = run_trivial(spec, name, tests, train_dirs)
             elif spec["kind"] == "slam":
