@@ -21,7 +21,8 @@ import torch
 from torch import nn
 from torchvision.models import googlenet, resnet50
 
-from endovo.models.endovo_net import FRAME_CHANNELS, POSE_SIZE, normalize_quaternion
+from endovo.models.endovo_net import FRAME_CHANNELS
+from endovo.models.pose_head import PoseHead
 
 PAIR_CHANNELS = 2 * FRAME_CHANNELS
 
@@ -68,21 +69,19 @@ class PairPoseRegressor(nn.Module):
             raise ValueError(f"dropout must be in [0, 1), got {dropout}")
         self.backbone = backbone
         self.fc = nn.Sequential(nn.Linear(feature_dim, fc_dim), nn.ReLU(inplace=True), nn.Dropout(dropout))
-        self.regressor = nn.Linear(fc_dim, POSE_SIZE)
-        # start near "no motion, identity rotation", as EndoVO's regressor does
-        nn.init.normal_(self.regressor.weight, std=0.01)
-        with torch.no_grad():
-            self.regressor.bias.zero_()
-            self.regressor.bias[6] = 1.0
+        self.regressor = PoseHead(fc_dim)  # EndoVO's regressor: standardised targets, unit quaternion
         self.in_channels = PAIR_CHANNELS
+
+    def set_target_statistics(self, offset: torch.Tensor, scale: torch.Tensor) -> None:
+        """The training targets' per-component mean and standard deviation (see endovo.models.pose_head)."""
+        self.regressor.set_target_statistics(offset, scale)
 
     def forward(self, pairs: torch.Tensor, state: None = None) -> tuple[torch.Tensor, None]:
         if pairs.dim() != 5 or pairs.shape[2] != self.in_channels:
             raise ValueError(f"expected pairs of shape (B, T, {self.in_channels}, H, W), got {tuple(pairs.shape)}")
         b, t = pairs.shape[:2]
         features = self.backbone(pairs.reshape(b * t, *pairs.shape[2:]))
-        out = self.regressor(self.fc(torch.flatten(features, 1))).reshape(b, t, POSE_SIZE)
-        return torch.cat([out[..., :3], normalize_quaternion(out[..., 3:])], dim=-1), None
+        return self.regressor(self.fc(torch.flatten(features, 1))).reshape(b, t, -1), None
 
 
 def googlenet_pose(fc_dim: int = 1024, dropout: float = 0.5, weights_path: str | None = None) -> PairPoseRegressor:

@@ -47,7 +47,7 @@ from endovo.data.torch_dataset import relative_pose_targets
 from endovo.evaluate import ALIGNMENTS, EvaluationError, EvaluationResult, associate, evaluate, results_to_frame
 from endovo.predict import predict_relative_poses, trajectory_from_relatives
 from endovo.preprocess import PreprocessConfig, RGBDWindows
-from endovo.train import load_checkpoint
+from endovo.train import check_checkpoint_version, load_checkpoint
 from endovo.trajectory import Trajectory
 
 KINDS = ("learned", "trivial", "slam", "import")
@@ -167,6 +167,7 @@ def learned_checkpoint(spec: dict[str, Any], name: str, training_run: str | None
 def load_model(checkpoint_path: Path) -> tuple[torch.nn.Module, dict[str, Any]]:
     """Rebuild a trained model from its checkpoint alone (weights_only: nothing is unpickled)."""
     state = load_checkpoint(checkpoint_path)
+    check_checkpoint_version(state, checkpoint_path)
     extra = state.get("extra") or {}
     if "model_config" not in extra or "preprocess" not in extra:
         raise DatasetError(checkpoint_path, "checkpoint has no model/preprocess configuration (not written by endovo-train)")

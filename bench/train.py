@@ -99,6 +99,8 @@ def train_config(cfg: DictConfig, checkpoint_dir: Path) -> TrainConfig:
             checkpoint_dir=checkpoint_dir,
             beta=beta if beta == "auto" else float(beta),
             beta_init=float(value(cfg, "loss.beta_init")),
+            standardize_targets=bool(value(cfg, "loss.standardize_targets")),
+            learning_rate=float(t.get("learning_rate", 1e-3)),
             patience=int(t["patience"]),
             windows_per_epoch=t.get("windows_per_epoch"),
             val_windows=t.get("val_windows"),

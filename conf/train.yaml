@@ -28,6 +28,8 @@ train_data:
 loss:
   beta: auto         # a number, or auto: the end-of-training ratio of translation to rotation loss (README)
   beta_init: 1.0     # the starting beta for auto (translation loss in mm, quaternion loss unitless)
+  standardize_targets: true # the regressor predicts z-scores of each pose component (training-set mean/std,
+                     # endovo/models/pose_head.py); false = a plain linear regressor (README "Target standardisation")
 
 tracking:
   uri: null          # null = MLFLOW_TRACKING_URI, else sqlite:///<project root>/mlflow.db

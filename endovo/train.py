@@ -36,11 +36,12 @@ from torch.utils.data import DataLoader, Dataset, Subset
 from tqdm import tqdm
 
 from endovo import distributed
-from endovo.geometry import mean_relative_pose
+from endovo.data.errors import DatasetError
+from endovo.geometry import canonicalize_quaternions, mean_relative_pose
 from endovo.models.loss import pose_loss
 from endovo.preprocess import network_input
 
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2  # 2: the pose regressor is a PoseHead (linear + target statistics buffers)
 
 
 class NonFiniteLossError(RuntimeError):
@@ -60,6 +61,7 @@ class TrainConfig:
     patience: int = 10
     min_delta: float = 0.0
     translation_scale: float = 1000.0  # targets' translation is regressed in millimetres (metres x 1000)
+    standardize_targets: bool = True  # models with set_target_statistics regress z-scores (models/pose_head.py)
     windows_per_epoch: int | None = None
     val_windows: int | None = None
     seed: int = 0
@@ -160,11 +162,25 @@ def set_determinism(seed: int, deterministic: bool) -> None:
         torch.backends.cudnn.deterministic = True
 
 
+def dataset_targets(dataset: Dataset) -> np.ndarray:
+    """Every relative-pose target (M, 7) of a dataset's windows, in metres, as float64."""
+    loader = DataLoader(dataset, batch_size=64, shuffle=False, generator=_private_generator())
+    return np.concatenate([batch["relative_pose"].reshape(-1, 7).double().numpy() for batch in loader])
+
+
 def mean_motion(dataset: Dataset) -> torch.Tensor:
     """The training set's mean relative pose (7,): mean translation and normalised mean canonical quaternion."""
-    loader = DataLoader(dataset, batch_size=64, shuffle=False, generator=_private_generator())
-    targets = [batch["relative_pose"].reshape(-1, 7).double().numpy() for batch in loader]
-    return torch.from_numpy(mean_relative_pose(np.concatenate(targets))).float()
+    return torch.from_numpy(mean_relative_pose(dataset_targets(dataset))).float()
+
+
+def target_statistics(dataset: Dataset, translation_scale: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-component mean and standard deviation (7,) of the training targets in the units the loss compares:
+    translation times `translation_scale`, quaternion canonicalised (w >= 0). What the pose regressor
+    standardises its outputs with (endovo.models.pose_head); from the training split only."""
+    targets = dataset_targets(dataset)
+    targets[:, :3] *= translation_scale
+    targets[:, 3:] = canonicalize_quaternions(targets[:, 3:])
+    return torch.from_numpy(targets.mean(axis=0)).float(), torch.from_numpy(targets.std(axis=0)).float()
 
 
 def _private_generator() -> torch.Generator:
@@ -182,6 +198,14 @@ def _atomic_save(obj: dict[str, Any], path: Path) -> None:
 def load_checkpoint(path: str | os.PathLike[str], map_location: str | torch.device = "cpu") -> dict[str, Any]:
     """Load a checkpoint without unpickling arbitrary objects."""
     return torch.load(path, map_location=map_location, weights_only=True)
+
+
+def check_checkpoint_version(state: dict[str, Any], path: str | os.PathLike[str]) -> None:
+    """Refuse a checkpoint of another layout with a message naming the file (rather than a key mismatch)."""
+    found = state.get("version")
+    if found != CHECKPOINT_VERSION:
+        raise DatasetError(path, f"checkpoint version {found}, this code reads version {CHECKPOINT_VERSION} "
+                                 "(2: the pose regressor predicts standardised targets); train the model again")
 
 
 def _subset(dataset: Dataset, count: int | None, generator: torch.Generator) -> Dataset:
@@ -333,6 +357,8 @@ def _train(
     config.checkpoint_dir.mkdir(parents=True, exist_ok=True)
     last_path = config.checkpoint_dir / "last.pt"
     best_path = config.checkpoint_dir / "best.pt"
+    if config.standardize_targets and callable(getattr(model, "set_target_statistics", None)):
+        model.set_target_statistics(*target_statistics(train_data, config.translation_scale))  # resume reloads the same
     model.to(device)
     mean = mean.to(device)
     optimizer = torch.optim.Adam(
@@ -346,6 +372,7 @@ def _train(
     beta = float(config.beta_init if config.auto_beta else config.beta)
     if config.resume and last_path.is_file():
         state = load_checkpoint(last_path, device)
+        check_checkpoint_version(state, last_path)
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         torch.set_rng_state(state["torch_rng"].cpu())

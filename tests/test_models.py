@@ -222,7 +222,7 @@ def test_quantized_copy_runs_and_stays_close():
     frames = random_frames(b=1, t=4)
     quantized = quantize_for_inference(model)
     assert "quantized.dynamic" in type(quantized.lstm).__module__
-    assert "quantized.dynamic" in type(quantized.regressor).__module__
+    assert "quantized.dynamic" in type(quantized.regressor.linear).__module__
     stream = StreamingEndoVO(quantized)
     streamed = [stream.feed(frames[0, k]) for k in range(4)][1:]
     with torch.no_grad():

@@ -18,10 +18,19 @@ import torch
 from endovo.camera import CameraModel
 from endovo.data.format import write_sequence
 from endovo.data.sequence import ArrayFrames, Sequence
-from endovo.geometry import poses_from_translations_quaternions
+from endovo.geometry import (
+    canonicalize_quaternions,
+    poses_from_translations_quaternions,
+)
 from endovo.models.endovo_net import EndoVO
 from endovo.preprocess import PreprocessConfig, RGBDWindows, training_mean
-from endovo.train import NonFiniteLossError, TrainConfig, load_checkpoint, train
+from endovo.train import (
+    NonFiniteLossError,
+    TrainConfig,
+    load_checkpoint,
+    target_statistics,
+    train,
+)
 
 CAMERA = CameraModel(width=32, height=32, fx=30.0, fy=30.0, cx=15.5, cy=15.5)
 PRE = PreprocessConfig(image_size=(32, 32), sfs_iterations=3)
@@ -138,3 +147,26 @@ def test_nan_loss_stops_with_a_clear_error_and_keeps_the_last_good_checkpoint(fo
     assert after["epoch"] == 1
     for key in good["model"]:
         torch.testing.assert_close(good["model"][key], after["model"][key])
+
+
+# ---- target standardisation (endovo/models/pose_head.py) ----
+
+
+def test_statistics_come_from_the_training_targets(folders: dict[str, list[Path]], tmp_path: Path) -> None:
+    dataset = windows(folders["train"], tmp_path / "cache")
+    offset, scale = target_statistics(dataset, translation_scale=1000.0)
+    targets = np.concatenate([dataset[i]["relative_pose"].double().numpy() for i in range(len(dataset))])
+    expected = np.concatenate([targets[:, :3] * 1000.0, canonicalize_quaternions(targets[:, 3:])], axis=1)
+    np.testing.assert_allclose(offset.numpy(), expected.mean(axis=0), rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(scale.numpy(), expected.std(axis=0), rtol=1e-5, atol=1e-7)
+    assert 1.0 <= float(offset[0]) <= 2.0  # the textures slide 1-2 mm per frame along x: millimetres, as regressed
+
+
+def test_training_sets_the_statistics_and_a_plain_run_keeps_the_identity(folders, tmp_path: Path) -> None:
+    _, result = run_training(folders, tmp_path / "std", tiny_config(tmp_path / "std", epochs=1))
+    offset, scale = target_statistics(windows(folders["train"], tmp_path / "cache"), 1000.0)
+    saved = load_checkpoint(result.best_checkpoint)["model"]
+    torch.testing.assert_close(saved["regressor.offset"], offset)
+    torch.testing.assert_close(saved["regressor.scale"], scale.clamp_min(1e-6))
+    plain, _ = run_training(folders, tmp_path / "plain", replace(tiny_config(tmp_path / "plain", epochs=1), standardize_targets=False))
+    torch.testing.assert_close(plain.regressor.scale.cpu(), torch.ones(7))

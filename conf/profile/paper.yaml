@@ -17,6 +17,7 @@ train:
   stride: 10
   batch_size: 32
   epochs: 200             # the paper's
+  learning_rate: 1.0e-3   # the paper's initial learning rate
   windows_per_epoch: null
   val_windows: null
   patience: 20

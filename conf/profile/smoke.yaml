@@ -17,6 +17,7 @@ train:                    # endovo-train at this profile
   stride: 2
   batch_size: 8
   epochs: 2
+  learning_rate: 3.0e-4   # as the cpu profile
   windows_per_epoch: 24   # a fresh random subset of the training windows each epoch; null = all
   val_windows: 16
   patience: 5

@@ -17,7 +17,8 @@ Layers (`EndoVO`, defaults; H x W input):
     1x1 conv (224 -> 64) + BN + ReLU, adaptive average pool 4x4    -> 1024 features per pair
                  (spatial_grid=1: GoogLeNet's global average pool  -> 224 features)
     LSTM       2 layers x 1000 units, batch_first, dropout 0.5 between the layers
-    dropout 0.5, linear regressor 1000 -> 7, quaternion normalised to unit norm
+    dropout 0.5, linear regressor 1000 -> 7 in standardised target units (pose_head.PoseHead: offset + scale *
+               Linear, offset/scale = the training targets' mean/std), quaternion normalised to unit norm
 
 The inception widths are tuples `(ch1x1, ch3x3red, ch3x3, ch5x5red, ch5x5, pool_proj)` (GoogLeNet's table
 columns). The defaults are a slim GoogLeNet (roughly a quarter to a half of inception 3a/3b/4a) chosen for
@@ -49,6 +50,7 @@ from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from endovo.models.inception import ConvBNReLU, Inception
+from endovo.models.pose_head import PoseHead
 
 InceptionWidths = tuple[int, int, int, int, int, int]
 LSTMState = tuple[torch.Tensor, torch.Tensor]
@@ -64,7 +66,6 @@ DEFAULT_SPATIAL_GRID = 4  # the features keep a 4 x 4 layout of the image
 DEFAULT_FEATURE_CHANNELS = 64  # 1x1 reduction before the grid: 64 x 16 = 1024 features per pair
 
 FRAME_CHANNELS = 4  # RGB + SfS depth
-POSE_SIZE = 7  # translation (3) + quaternion x, y, z, w (4)
 
 
 def stack_pair(previous: torch.Tensor, current: torch.Tensor) -> torch.Tensor:
@@ -82,11 +83,6 @@ def pairs_from_frames(frames: torch.Tensor) -> torch.Tensor:
     if frames.shape[1] < 2:
         raise ValueError(f"pairs_from_frames needs at least 2 frames per window, got T={frames.shape[1]}")
     return stack_pair(frames[:, :-1], frames[:, 1:])
-
-
-def normalize_quaternion(q: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
-    """Unit-norm quaternions along the last axis (no sign canonicalisation)."""
-    return q / torch.linalg.vector_norm(q, dim=-1, keepdim=True).clamp_min(eps)
 
 
 def _as_widths(widths: Sequence[Sequence[int]]) -> tuple[InceptionWidths, ...]:
@@ -198,16 +194,11 @@ class EndoVO(nn.Module):
             dropout=float(dropout) if lstm_layers > 1 else 0.0,
         )
         self.dropout = nn.Dropout(float(dropout))
-        self.regressor = nn.Linear(int(lstm_hidden), POSE_SIZE)
-        self._init_regressor()
+        self.regressor = PoseHead(int(lstm_hidden))
 
-    def _init_regressor(self) -> None:
-        """Small weights and a bias of (0, 0, 0 | 0, 0, 0, 1): the untrained network predicts close to no motion,
-        an identity rotation, rather than a random one (and the quaternion norm is far from zero)."""
-        nn.init.normal_(self.regressor.weight, std=0.01)
-        with torch.no_grad():
-            self.regressor.bias.zero_()
-            self.regressor.bias[6] = 1.0
+    def set_target_statistics(self, offset: torch.Tensor, scale: torch.Tensor) -> None:
+        """The training targets' per-component mean and standard deviation (see endovo.models.pose_head)."""
+        self.regressor.set_target_statistics(offset, scale)
 
     @property
     def in_channels(self) -> int:
@@ -216,8 +207,7 @@ class EndoVO(nn.Module):
     def head(self, features: torch.Tensor, state: LSTMState | None = None) -> tuple[torch.Tensor, LSTMState]:
         """(B, T, feature_dim) features -> ((B, T, 7) poses, LSTM state)."""
         hidden, state = self.lstm(features, state)
-        out = self.regressor(self.dropout(hidden))
-        return torch.cat([out[..., :3], normalize_quaternion(out[..., 3:])], dim=-1), state
+        return self.regressor(self.dropout(hidden)), state
 
     def forward(self, pairs: torch.Tensor, state: LSTMState | None = None) -> tuple[torch.Tensor, LSTMState]:
         """(B, T, 8, H, W) pairs -> ((B, T, 7) poses [tx, ty, tz, qx, qy, qz, qw], (h, c) LSTM state).

@@ -16,7 +16,7 @@ import math
 
 import torch
 
-from endovo.models.endovo_net import normalize_quaternion
+from endovo.models.pose_head import normalize_quaternion
 
 
 def canonicalize_quaternion(q: torch.Tensor) -> torch.Tensor:
