@@ -348,8 +348,12 @@ def test_the_learned_models_are_compared_with_the_trivial_baselines(report: Repo
     sentence = (f"realEndoVO's RPE at 40 mm is {t_ours:.2f} mm / {ours['rpe_r_rmse_deg@40']:.2f} deg vs "
                 f"{t_base:.2f} mm / {baseline['rpe_r_rmse_deg@40']:.2f} deg for constant_velocity")
     assert sentence in text
-    assert t_ours < t_base, "the synthetic realEndoVO drifts little: it must beat constant velocity"
-    assert "Verdict: realEndoVO beats every trivial baseline in translation RPE at 40 mm." in text
+    assert t_ours < t_base, "the synthetic realEndoVO drifts little: its mean is below constant velocity's"
+    # lower on each of the 3 sequences that reach 40 mm, but 3 of 3 is p = 0.125 under the sign test: too few
+    # test sequences to call it a win, and the report says so rather than counting the lower mean
+    assert ("Translation RPE lower on 3 of the 3 test sequences (one-sided sign test p = 0.12, not significant "
+            "at 0.05); a lower mean alone is not a win.") in text
+    assert "Verdict: realEndoVO does not beat" in text
     section = text.split("## Learned models (and SLAM) against the trivial baselines")[1].split("## Training")[0]
     assert "ORB-SLAM3's RPE at 40 mm" in section and "(Alignment differs: sim3 vs none.)" in section
 
@@ -502,3 +506,34 @@ def test_a_failed_build_leaves_the_previous_report_untouched(tmp_path: Path) -> 
         write_atomically(out, broken)
     assert (out / "report.md").read_text() == "first"
     assert [p.name for p in out.parent.iterdir()] == ["study"]
+
+
+def _per_sequence(method: str, values: list[float], length_mm: float = 50.0) -> pd.DataFrame:
+    return pd.DataFrame({"method": method, "sequence": [f"s{i:02d}" for i in range(len(values))],
+                         "metric": "rpe_t_rmse", "length_mm": length_mm, "value": values})
+
+
+def test_a_lower_mean_beats_a_baseline_only_when_most_sequences_agree() -> None:
+    from bench.report import comparison_lines, paired_wins
+
+    def row(method: str, kind: str, t: float) -> dict:
+        return {"method": method, "kind": kind, "alignment": "none", "ate_rmse_mm": 3.0 * t,
+                "rpe_t_rmse_mm@50": t, "rpe_r_rmse_deg@50": 1.0}
+
+    baseline = [10.0] * 24
+    consistent = [9.8] * 20 + [10.2] * 4          # lower on 20 of 24 sequences
+    one_lucky = [5.0] + [10.1] * 23               # a lower mean won on one sequence
+    frame = pd.concat([_per_sequence("zero_motion", baseline), _per_sequence("realEndoVO", consistent),
+                       _per_sequence("GoogLeNet", one_lucky)])
+    summary = pd.DataFrame([row("realEndoVO", "learned", float(np.mean(consistent))),
+                            row("GoogLeNet", "learned", float(np.mean(one_lucky))),
+                            row("zero_motion", "trivial", 10.0)])
+    assert float(np.mean(one_lucky)) < 10.0  # both means are lower than the baseline's
+    wins = paired_wins(frame, "realEndoVO", "zero_motion", 50.0)
+    assert (wins.wins, wins.sequences) == (20, 24) and wins.p_value < 0.001
+    lines = comparison_lines(summary, [50.0], 50.0, frame)
+    assert lines[1] == "Verdict: realEndoVO beats every trivial baseline in translation RPE at 50 mm."
+    assert "lower on 1 of the 24 test sequences" in lines[2] and "not significant at 0.05" in lines[2]
+    assert lines[3] == "Verdict: GoogLeNet does not beat zero_motion in translation RPE at 50 mm."
+    # without per-sequence rows, the lower mean alone decides (the old rule)
+    assert comparison_lines(summary, [50.0], 50.0)[3].startswith("Verdict: GoogLeNet beats every")
