@@ -54,6 +54,9 @@ bench-train: $(STAMP) ## EndoVO training throughput (pairs/s) at the cpu profile
 bench-latency: $(STAMP) ## EndoVO per-frame streaming latency on this CPU -> results/bench-latency/
 	$(BIN)/python -m bench.bench_latency $(ARGS)
 
+motion-signal: $(STAMP) ## How much motion a linear model on optical flow predicts (learnability check) -> results/motion-signal/
+	$(BIN)/python -m bench.motion_signal --profile $(PROFILE) $(ARGS)
+
 bench-sim: $(STAMP) ## Simulator frames per second at 128x128 and 250x250 -> results/bench-sim/
 	$(BIN)/python -m bench.bench_sim $(ARGS)
 
@@ -90,4 +93,4 @@ JOBS ?= 1
 sweep-beta: $(STAMP) ## Train EXPERIMENT at PROFILE for each loss.beta of BETAS (1,10,100,1000,auto), evaluate each -> results/sweep-beta/ (JOBS>1: parallel, via a local mlflow server)
 	$(BIN)/python -m bench.sweep_report --profile $(PROFILE) --experiment $(EXPERIMENT) --betas $(BETAS) --jobs $(JOBS) $(ARGS)
 
-.PHONY: help setup test test-full generate train reproduce evaluate report ui bench-train bench-latency bench-sim figures clean clean-data mlflow-server browser sweep-beta
+.PHONY: help setup test test-full generate train reproduce evaluate report ui bench-train bench-latency motion-signal bench-sim figures clean clean-data mlflow-server browser sweep-beta
