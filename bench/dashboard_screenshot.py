@@ -1,6 +1,6 @@
 """A screenshot of the MLflow UI showing a study's evaluation runs and their RMSE-vs-length curves (the README's).
 
-    python -m bench.dashboard_screenshot --study reproduce-cpu --out results/reproduce-cpu/mlflow_ui.png
+    python -m bench.dashboard_screenshot --study reproduce-cpu --out results/dashboard/reproduce-cpu.png
 
 Starts `mlflow server` on a free loopback port over the project's store (bench/mlflow_server.py), opens the
 study's runs in their chart view in headless Chromium (Debian's `chromium`, `make browser`), filters the charts
@@ -67,9 +67,9 @@ def take_screenshot(study: str, out: Path, chart_filter: str = "eval/rpe", store
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--study", default="reproduce-cpu")
-    parser.add_argument("--out", default=None, help="default: results/<study>/mlflow_ui.png")
+    parser.add_argument("--out", default=None, help="default: results/dashboard/<study>.png (outside the report folder, which endovo-report rewrites)")
     args = parser.parse_args(argv)
-    out = resolve_path(args.out or f"results/{args.study}/mlflow_ui.png")
+    out = resolve_path(args.out or f"results/dashboard/{args.study}.png")
     try:
         print(take_screenshot(args.study, out))
     except RuntimeError as exc:
