@@ -168,16 +168,17 @@ def dataset_targets(dataset: Dataset) -> np.ndarray:
     return np.concatenate([batch["relative_pose"].reshape(-1, 7).double().numpy() for batch in loader])
 
 
-def mean_motion(dataset: Dataset) -> torch.Tensor:
-    """The training set's mean relative pose (7,): mean translation and normalised mean canonical quaternion."""
-    return torch.from_numpy(mean_relative_pose(dataset_targets(dataset))).float()
+def mean_motion(targets: np.ndarray) -> torch.Tensor:
+    """The training set's mean relative pose (7,) from its targets (`dataset_targets`): mean translation and
+    normalised mean canonical quaternion."""
+    return torch.from_numpy(mean_relative_pose(targets)).float()
 
 
-def target_statistics(dataset: Dataset, translation_scale: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-component mean and standard deviation (7,) of the training targets in the units the loss compares:
-    translation times `translation_scale`, quaternion canonicalised (w >= 0). What the pose regressor
-    standardises its outputs with (endovo.models.pose_head); from the training split only."""
-    targets = dataset_targets(dataset)
+def target_statistics(targets: np.ndarray, translation_scale: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-component mean and standard deviation (7,) of the training targets (`dataset_targets`, metres) in
+    the units the loss compares: translation times `translation_scale`, quaternion canonicalised (w >= 0). What
+    the pose regressor standardises its outputs with (endovo.models.pose_head); from the training split only."""
+    targets = np.array(targets, dtype=np.float64)  # a copy: the caller's targets stay in metres
     targets[:, :3] *= translation_scale
     targets[:, 3:] = canonicalize_quaternions(targets[:, 3:])
     return torch.from_numpy(targets.mean(axis=0)).float(), torch.from_numpy(targets.std(axis=0)).float()
@@ -357,8 +358,9 @@ def _train(
     config.checkpoint_dir.mkdir(parents=True, exist_ok=True)
     last_path = config.checkpoint_dir / "last.pt"
     best_path = config.checkpoint_dir / "best.pt"
+    train_targets = dataset_targets(train_data)  # one pass: the mean-motion baseline and the target statistics
     if config.standardize_targets and callable(getattr(model, "set_target_statistics", None)):
-        model.set_target_statistics(*target_statistics(train_data, config.translation_scale))  # resume reloads the same
+        model.set_target_statistics(*target_statistics(train_targets, config.translation_scale))  # resume reloads the same
     model.to(device)
     mean = mean.to(device)
     optimizer = torch.optim.Adam(
@@ -382,7 +384,7 @@ def _train(
         best_score = float(state["best_score"])
     net = distributed.wrap(model, ctx)  # after resume: DDP broadcasts rank 0's (loaded) weights
 
-    baseline_motion = mean_motion(train_data)
+    baseline_motion = mean_motion(train_targets)
     val_subset = _subset(val_data, config.val_windows, torch.Generator().manual_seed(config.seed))
     _, mm_t, mm_q = constant_prediction_loss(val_subset, baseline_motion, 1.0, config.translation_scale)
     stopped_early = False

@@ -27,6 +27,7 @@ from endovo.preprocess import PreprocessConfig, RGBDWindows, training_mean
 from endovo.train import (
     NonFiniteLossError,
     TrainConfig,
+    dataset_targets,
     load_checkpoint,
     target_statistics,
     train,
@@ -154,7 +155,7 @@ def test_nan_loss_stops_with_a_clear_error_and_keeps_the_last_good_checkpoint(fo
 
 def test_statistics_come_from_the_training_targets(folders: dict[str, list[Path]], tmp_path: Path) -> None:
     dataset = windows(folders["train"], tmp_path / "cache")
-    offset, scale = target_statistics(dataset, translation_scale=1000.0)
+    offset, scale = target_statistics(dataset_targets(dataset), translation_scale=1000.0)
     targets = np.concatenate([dataset[i]["relative_pose"].double().numpy() for i in range(len(dataset))])
     expected = np.concatenate([targets[:, :3] * 1000.0, canonicalize_quaternions(targets[:, 3:])], axis=1)
     np.testing.assert_allclose(offset.numpy(), expected.mean(axis=0), rtol=1e-5, atol=1e-7)
@@ -164,7 +165,7 @@ def test_statistics_come_from_the_training_targets(folders: dict[str, list[Path]
 
 def test_training_sets_the_statistics_and_a_plain_run_keeps_the_identity(folders, tmp_path: Path) -> None:
     _, result = run_training(folders, tmp_path / "std", tiny_config(tmp_path / "std", epochs=1))
-    offset, scale = target_statistics(windows(folders["train"], tmp_path / "cache"), 1000.0)
+    offset, scale = target_statistics(dataset_targets(windows(folders["train"], tmp_path / "cache")), 1000.0)
     saved = load_checkpoint(result.best_checkpoint)["model"]
     torch.testing.assert_close(saved["regressor.offset"], offset)
     torch.testing.assert_close(saved["regressor.scale"], scale.clamp_min(1e-6))

@@ -19,7 +19,7 @@ train:
   stride: 5
   batch_size: 16
   epochs: 24
-  learning_rate: 3.0e-4   # Adam's initial rate; the paper's 1e-3 leaves EndoVO at the mean motion within this profile's budget (README)
+  learning_rate: 3.0e-4   # Adam's initial rate; the paper's 1e-3 learns less in this profile's 24 epochs (README ablations)
   windows_per_epoch: 800
   val_windows: 160
   patience: 6
