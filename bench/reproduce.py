@@ -3,7 +3,8 @@
     python -m bench.reproduce profile=cpu        # what `make reproduce` runs
     python -m bench.reproduce profile=smoke
 
-Steps: generate the profile's data (cached), train simEndoVO, realEndoVO, GoogLeNet and ResNet50 (a FINISHED
+Steps: generate the profile's data (cached), train realEndoVO, simEndoVO, GoogLeNet and ResNet50 once per
+seed of `profile.reproduce.seeds` (override: `profile.reproduce.seeds=[0]`) (a FINISHED
 run with the same training key is reused; an interrupted one resumes from its last checkpoint), evaluate every
 method on the test organs (finished evaluations are reused), and build the report from the tracked runs into
 results/reproduce-<profile>/. Each step is the same code path as its own entry point.
@@ -27,6 +28,7 @@ from endovo.train import NonFiniteLossError
 EXPERIMENTS = ("real_endovo", "sim_endovo", "googlenet", "resnet50")
 # keys every stage understands; anything else goes to one stage through a `train.` / `evaluate.` prefix
 SHARED_KEYS = ("data_root", "tracking.uri", "workers", "progress")
+SEEDS_KEY = "profile.reproduce.seeds"  # the training seeds: read here, and by the evaluation (one run per seed)
 
 
 def route_overrides(argv: list[str]) -> tuple[str, dict[str, list[str]]]:
@@ -43,6 +45,9 @@ def route_overrides(argv: list[str]) -> tuple[str, dict[str, list[str]]]:
         stage, _, rest = key.partition(".")
         if key == "profile":
             profile = val
+        elif key == SEEDS_KEY:
+            stages["train"].append(arg)  # read back by training_seeds from the composed train config
+            stages["evaluate"].append(arg)
         elif key in SHARED_KEYS:
             for name in (("train", "evaluate", "report") if key == "tracking.uri" else ("generate", "train", "evaluate")):
                 stages[name].append(arg)
@@ -55,15 +60,26 @@ def route_overrides(argv: list[str]) -> tuple[str, dict[str, list[str]]]:
 
 
 def experiment_budget(profile: str, experiment: str) -> list[str]:
-    """The profile's training overrides for one experiment (`reproduce.<experiment>` in conf/profile/), so that
+    """The profile's training overrides for one experiment (`reproduce.budgets.<experiment>` in conf/profile/), so that
     the slower CNN regressors fit the profile's time budget; they are ordinary overrides, logged with the run."""
     cfg = compose_config("train", [f"profile={profile}"])
-    budget = OmegaConf.select(cfg, f"profile.reproduce.{experiment}", default=None)
+    budget = OmegaConf.select(cfg, f"profile.reproduce.budgets.{experiment}", default=None)
     if budget is None:
         return []
     if not isinstance(budget, ListConfig) or not all(isinstance(o, str) and "=" in o for o in budget):
-        raise ConfigError(f"config key profile.reproduce.{experiment}: expected a list of key=value overrides")
+        raise ConfigError(f"config key profile.reproduce.budgets.{experiment}: expected a list of key=value overrides")
     return list(budget)
+
+
+def training_seeds(profile: str, train_overrides: list[str]) -> list[int]:
+    """The seed list (`profile.reproduce.seeds`): every learned method is trained once per seed."""
+    cfg = compose_config("train", [f"profile={profile}", *train_overrides])
+    seeds = OmegaConf.select(cfg, SEEDS_KEY, default=None)
+    if not isinstance(seeds, ListConfig) or not seeds or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
+        raise ConfigError(f"config key {SEEDS_KEY}: expected a non-empty list of integer seeds, got {seeds!r}")
+    if len(set(seeds)) != len(seeds):
+        raise ConfigError(f"config key {SEEDS_KEY}: seed listed twice in {list(seeds)}")
+    return [int(s) for s in seeds]
 
 
 def step(number: int, total: int, text: str) -> float:
@@ -76,19 +92,23 @@ def reproduce(profile: str, stages: dict[str, list[str]] | None = None) -> dict[
     from bench import evaluate, generate, report, train
 
     stages = {"generate": [], "train": [], "evaluate": [], "report": [], **(stages or {})}
-    total = 3 + len(EXPERIMENTS)
+    seeds = training_seeds(profile, stages["train"])
+    total = 3 + len(EXPERIMENTS) * len(seeds)
     timings: dict[str, float] = {}
     started = step(1, total, f"data ({profile} profile)")
     generate.run(compose_config("generate", [f"profile={profile}", *stages["generate"]]))
     timings["generate"] = time.perf_counter() - started
     trained = {}
-    for i, experiment in enumerate(EXPERIMENTS, start=2):
-        started = step(i, total, f"train {experiment}")
-        budget = experiment_budget(profile, experiment)
-        cfg = compose_config("train", [f"profile={profile}", f"experiment={experiment}", "reuse_finished=true",
-                                       "resume=true", *budget, *stages["train"]])
-        trained[experiment] = train.run(cfg)
-        timings[f"train {experiment}"] = time.perf_counter() - started
+    number = 1
+    for seed in seeds:
+        for experiment in EXPERIMENTS:
+            number += 1
+            started = step(number, total, f"train {experiment}, seed {seed}")
+            budget = experiment_budget(profile, experiment)
+            cfg = compose_config("train", [f"profile={profile}", f"experiment={experiment}", "reuse_finished=true",
+                                           "resume=true", *budget, *stages["train"], f"seed={seed}"])
+            trained[f"{experiment} seed {seed}"] = train.run(cfg)
+            timings[f"train {experiment} seed {seed}"] = time.perf_counter() - started
     started = step(total - 1, total, "evaluate every method on the test organs")
     eval_cfg = compose_config("evaluate", [f"profile={profile}", *stages["evaluate"]])
     evaluated = evaluate.run(eval_cfg)

@@ -63,7 +63,13 @@ def dataset_digest(folders: list[Path]) -> str:
 def training_key(cfg: DictConfig) -> str:
     """Hash of everything that shapes the trained weights: same config, same checkpoint folder (resumable)."""
     relevant = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in ("model", "loss", "train_data")}
-    profile = {k: v for k, v in OmegaConf.to_container(cfg.profile, resolve=True).items() if k != "evaluation"}
+    augment = OmegaConf.to_container(cfg.augment, resolve=True)
+    if any(float(p) for p in augment.values()):  # off (the former recipe) keeps the key it had before the option
+        relevant["augment"] = augment
+    # evaluation lengths and make reproduce's budgets/seed list do not shape a model's weights (a budget that
+    # does, e.g. an epoch count, reaches the run as an ordinary profile.train override and is hashed there)
+    profile = {k: v for k, v in OmegaConf.to_container(cfg.profile, resolve=True).items()
+               if k not in ("evaluation", "reproduce")}
     relevant.update(seed=cfg.seed, data_seed=cfg.data_seed, profile=profile, data=OmegaConf.to_container(cfg.data, resolve=True))
     trainer = OmegaConf.to_container(cfg.trainer, resolve=True)
     # distributed: false is left out, so that one-process runs keep the key they had before the option existed
@@ -100,6 +106,8 @@ def train_config(cfg: DictConfig, checkpoint_dir: Path) -> TrainConfig:
             beta=beta if beta == "auto" else float(beta),
             beta_init=float(value(cfg, "loss.beta_init")),
             standardize_targets=bool(value(cfg, "loss.standardize_targets")),
+            augment_reverse=float(value(cfg, "augment.reverse")),
+            augment_mirror=float(value(cfg, "augment.mirror")),
             learning_rate=float(t.get("learning_rate", 1e-3)),
             patience=int(t["patience"]),
             windows_per_epoch=t.get("windows_per_epoch"),
@@ -114,7 +122,7 @@ def train_config(cfg: DictConfig, checkpoint_dir: Path) -> TrainConfig:
             backend=str(value(cfg, "trainer.backend") or "auto"),
         )
     except (TypeError, ValueError) as exc:
-        raise ConfigError(f"config key profile.train / loss / trainer: {exc}") from None
+        raise ConfigError(f"config key profile.train / loss / augment / trainer: {exc}") from None
 
 
 class MlflowEpochLogger:
@@ -235,7 +243,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     run_id = run_id_file.read_text().strip() if config.resume and run_id_file.is_file() else None
     digest = dataset_digest(train_dirs + val_dirs)
     tags = standard_tags(str(value(cfg, "method")), str(value(cfg, "profile.name")), digest)
-    tags.update(training_key=training_key(cfg), run_type="training", overrides=job_overrides())
+    tags.update(training_key=training_key(cfg), run_type="training", overrides=job_overrides(), seed=str(int(value(cfg, "seed"))))
     with tracked_run(uri, str(value(cfg, "tracking.experiment")), f"{value(cfg, 'method')}-{checkpoint_dir.name}", tags, run_id) as active:
         checkpoint_dir.mkdir(parents=True, exist_ok=True)
         run_id_file.write_text(active.info.run_id)

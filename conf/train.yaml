@@ -31,6 +31,11 @@ loss:
   standardize_targets: true # the regressor predicts z-scores of each pose component (training-set mean/std,
                      # endovo/models/pose_head.py); false = a plain linear regressor (README "Target standardisation")
 
+augment:             # training-time augmentations with exact targets (endovo/augment.py), the same for every method
+  reverse: 0.5       # probability of playing a window backwards (targets: the inverse poses); makes the mean
+                     # training motion the identity, so an unsure model stops adding a drift (README)
+  mirror: 0.5        # probability of mirroring a window left to right (targets: the mirrored poses)
+
 tracking:
   uri: null          # null = MLFLOW_TRACKING_URI, else sqlite:///<project root>/mlflow.db
   experiment: ${experiment_name}

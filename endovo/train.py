@@ -36,6 +36,7 @@ from torch.utils.data import DataLoader, Dataset, Subset
 from tqdm import tqdm
 
 from endovo import distributed
+from endovo.augment import AugmentConfig, AugmentedWindows, augmented_target_distribution
 from endovo.data.errors import DatasetError
 from endovo.geometry import canonicalize_quaternions, mean_relative_pose
 from endovo.models.loss import pose_loss
@@ -62,6 +63,8 @@ class TrainConfig:
     min_delta: float = 0.0
     translation_scale: float = 1000.0  # targets' translation is regressed in millimetres (metres x 1000)
     standardize_targets: bool = True  # models with set_target_statistics regress z-scores (models/pose_head.py)
+    augment_reverse: float = 0.0  # probability of playing a training window backwards (endovo/augment.py)
+    augment_mirror: float = 0.0  # probability of mirroring a training window left to right
     windows_per_epoch: int | None = None
     val_windows: int | None = None
     seed: int = 0
@@ -86,6 +89,10 @@ class TrainConfig:
     @property
     def auto_beta(self) -> bool:
         return self.beta == "auto"
+
+    @property
+    def augment(self) -> AugmentConfig:
+        return AugmentConfig(reverse=self.augment_reverse, mirror=self.augment_mirror)
 
 
 @dataclass
@@ -174,14 +181,19 @@ def mean_motion(targets: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(mean_relative_pose(targets)).float()
 
 
-def target_statistics(targets: np.ndarray, translation_scale: float) -> tuple[torch.Tensor, torch.Tensor]:
+def target_statistics(
+    targets: np.ndarray, translation_scale: float, weights: np.ndarray | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-component mean and standard deviation (7,) of the training targets (`dataset_targets`, metres) in
     the units the loss compares: translation times `translation_scale`, quaternion canonicalised (w >= 0). What
-    the pose regressor standardises its outputs with (endovo.models.pose_head); from the training split only."""
+    the pose regressor standardises its outputs with (endovo.models.pose_head); from the training split only.
+    `weights` (M,) weigh the targets (the augmented distribution, `augmented_target_distribution`)."""
     targets = np.array(targets, dtype=np.float64)  # a copy: the caller's targets stay in metres
     targets[:, :3] *= translation_scale
     targets[:, 3:] = canonicalize_quaternions(targets[:, 3:])
-    return torch.from_numpy(targets.mean(axis=0)).float(), torch.from_numpy(targets.std(axis=0)).float()
+    mean = np.average(targets, axis=0, weights=weights)
+    std = np.sqrt(np.average((targets - mean) ** 2, axis=0, weights=weights))
+    return torch.from_numpy(mean).float(), torch.from_numpy(std).float()
 
 
 def _private_generator() -> torch.Generator:
@@ -360,7 +372,11 @@ def _train(
     best_path = config.checkpoint_dir / "best.pt"
     train_targets = dataset_targets(train_data)  # one pass: the mean-motion baseline and the target statistics
     if config.standardize_targets and callable(getattr(model, "set_target_statistics", None)):
-        model.set_target_statistics(*target_statistics(train_targets, config.translation_scale))  # resume reloads the same
+        seen, weights = augmented_target_distribution(train_targets, config.augment)  # what training will see
+        model.set_target_statistics(*target_statistics(seen, config.translation_scale, weights))  # resume reloads the same
+    augmented = AugmentedWindows(train_data, config.augment, config.seed) if config.augment.active else None
+    if augmented is not None:
+        train_data = augmented
     model.to(device)
     mean = mean.to(device)
     optimizer = torch.optim.Adam(
@@ -395,6 +411,8 @@ def _train(
             stopped_early = True
             break
         order = torch.Generator().manual_seed(config.seed * 100_003 + epoch)
+        if augmented is not None:
+            augmented.set_epoch(epoch)
         epoch_data = _subset(train_data, config.windows_per_epoch, order)
         loader, global_sizes = _epoch_loader(epoch_data, config, order, ctx)
         if ctx.active:

@@ -26,6 +26,8 @@ train:
   sfs_iterations: 5
 evaluation:               # endovo-evaluate at this profile
   lengths_mm: [5, 10, 20, 40, 80]   # RPE path lengths (whole mm): the paper's error-vs-length curves
-reproduce:                # make reproduce: per-experiment training budgets on top of `train` (logged as overrides)
-  googlenet: [profile.train.epochs=10]   # ~2x EndoVO's cost per pair on this CPU
-  resnet50: [profile.train.epochs=5]     # ~5x EndoVO's cost per pair
+reproduce:                # make reproduce (and the evaluation's seed list)
+  seeds: [0, 1, 2]        # every learned method is trained and evaluated once per seed
+  budgets:                # per-experiment training overrides on top of `train` (logged as overrides)
+    googlenet: [profile.train.epochs=10]   # ~2x EndoVO's cost per pair on this CPU
+    resnet50: [profile.train.epochs=5]     # ~5x EndoVO's cost per pair

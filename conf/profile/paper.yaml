@@ -24,3 +24,6 @@ train:
   sfs_iterations: 5
 evaluation:               # endovo-evaluate at this profile
   lengths_mm: [10, 20, 50, 100, 200, 400]   # RPE path lengths (whole mm): the paper's error-vs-length curves
+reproduce:                # make reproduce (and the evaluation's seed list)
+  seeds: [0, 1, 2]
+  budgets: {}              # per-experiment training overrides on top of `train`

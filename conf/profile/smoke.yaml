@@ -24,3 +24,6 @@ train:                    # endovo-train at this profile
   sfs_iterations: 5
 evaluation:               # endovo-evaluate at this profile
   lengths_mm: [1, 2, 4]   # RPE path lengths (whole mm): the paper's error-vs-length curves
+reproduce:                # make reproduce (and the evaluation's seed list)
+  seeds: [0]              # CI: one seed (tests override the list)
+  budgets: {}              # per-experiment training overrides on top of `train`
