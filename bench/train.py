@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -141,6 +142,7 @@ class MlflowEpochLogger:
                 "train/beta": record.beta,
                 "train/pairs_per_s": record.samples_per_s,
                 "val/selection_score": record.selection_score,
+                **{f"val/r2_{name}": r2 for name, r2 in record.val_r2.items() if math.isfinite(r2)},
             },
             step=record.epoch,
         )
@@ -167,6 +169,8 @@ def log_result(result: TrainResult, mean: torch.Tensor) -> None:
             "val/mean_motion_loss_q": result.mean_motion_val_loss_q,
             "train/beta_final": result.beta_final,
             "train/best_epoch": result.best_epoch,
+            **{f"val/best_r2_{name}": r2 for name, r2 in result.history[result.best_epoch - 1].val_r2.items()
+               if math.isfinite(r2)},
         }
     )
     mlflow.log_params({f"preprocess.mean_{c}": f"{float(m):.6f}" for c, m in zip("rgbd", mean.tolist())})

@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Protocol
 
@@ -109,6 +109,7 @@ class EpochRecord:
     samples_per_s: float
     seconds: float
     selection_score: float = math.nan  # what early stopping compares (see selection_score)
+    val_r2: dict[str, float] = field(default_factory=dict)  # per pose component (POSE_COMPONENTS)
 
 
 @dataclass
@@ -234,6 +235,9 @@ def scale_translation(relative_pose: torch.Tensor, scale: float) -> torch.Tensor
     return scaled
 
 
+POSE_COMPONENTS = ("tx", "ty", "tz", "qx", "qy", "qz")  # what per-component R^2 is reported for (qw is ~1)
+
+
 def _mean_loss(
     dataset: Dataset,
     batch_size: int,
@@ -241,18 +245,40 @@ def _mean_loss(
     beta: float,
     translation_scale: float,
     device: torch.device,
+    r2: dict[str, float] | None = None,
 ) -> tuple[float, float, float]:
-    """Pair-weighted mean (loss, loss_t, loss_q) of `predict(batch)` over a dataset, without gradients."""
+    """Pair-weighted mean (loss, loss_t, loss_q) of `predict(batch)` over a dataset, without gradients.
+
+    With `r2` (a dict, filled in place), also the coefficient of determination of each pose component
+    (POSE_COMPONENTS; translation in the regressed unit, quaternion canonicalised): 1 - SSE / SST over the
+    dataset's pairs, 0 for predicting the dataset's own mean, negative for worse."""
     sums = np.zeros(3)
     count = 0
+    predictions, targets = [], []
     with torch.inference_mode():
         for batch in DataLoader(dataset, batch_size=batch_size, shuffle=False, generator=_private_generator()):
             target = scale_translation(batch["relative_pose"].to(device), translation_scale)
-            total, loss_t, loss_q = pose_loss(predict(batch), target, beta)
+            prediction = predict(batch)
+            total, loss_t, loss_q = pose_loss(prediction, target, beta)
             n = target.shape[0]
             sums += n * np.array([total.item(), loss_t.item(), loss_q.item()])
             count += n
+            if r2 is not None:
+                predictions.append(prediction.reshape(-1, 7).double().cpu())
+                targets.append(target.reshape(-1, 7).double().cpu())
+    if r2 is not None and predictions:
+        r2.update(component_r2(torch.cat(predictions).numpy(), torch.cat(targets).numpy()))
     return tuple(sums / max(count, 1))  # type: ignore[return-value]
+
+
+def component_r2(predictions: np.ndarray, targets: np.ndarray) -> dict[str, float]:
+    """R^2 per pose component (POSE_COMPONENTS) of (M, 7) predictions against (M, 7) targets."""
+    predictions, targets = np.array(predictions, dtype=np.float64), np.array(targets, dtype=np.float64)
+    predictions[:, 3:] = canonicalize_quaternions(predictions[:, 3:])
+    targets[:, 3:] = canonicalize_quaternions(targets[:, 3:])
+    sse = ((predictions - targets) ** 2).sum(axis=0)
+    sst = ((targets - targets.mean(axis=0)) ** 2).sum(axis=0)
+    return {name: float(1.0 - sse[i] / sst[i]) if sst[i] > 0 else math.nan for i, name in enumerate(POSE_COMPONENTS)}
 
 
 def evaluate_loss(
@@ -263,14 +289,15 @@ def evaluate_loss(
     batch_size: int,
     device: torch.device,
     translation_scale: float,
+    r2: dict[str, float] | None = None,
 ) -> tuple[float, float, float]:
-    """Mean (loss, loss_t, loss_q) of the model over a dataset, in eval mode."""
+    """Mean (loss, loss_t, loss_q) of the model over a dataset, in eval mode (per-component R^2 into `r2`)."""
     model.eval()
 
     def predict(batch: dict[str, torch.Tensor]) -> torch.Tensor:
         return model(network_input(batch["rgbd"].to(device), mean))[0]
 
-    return _mean_loss(dataset, batch_size, predict, beta, translation_scale, device)
+    return _mean_loss(dataset, batch_size, predict, beta, translation_scale, device, r2)
 
 
 def constant_prediction_loss(
@@ -442,8 +469,9 @@ def _train(
         totals = distributed.all_sum([*sums, seen, pair_count], ctx)  # every rank: the global epoch's sums
         sums, seen, pair_count = totals[:3], float(totals[3]), float(totals[4])
         train_loss, train_t, train_q = sums / max(seen, 1)
+        val_r2: dict[str, float] = {}
         val_loss, val_t, val_q = distributed.from_main(
-            evaluate_loss(model, val_subset, mean, beta, config.batch_size, device, config.translation_scale)
+            evaluate_loss(model, val_subset, mean, beta, config.batch_size, device, config.translation_scale, val_r2)
             if main else (0.0, 0.0, 0.0),
             ctx,
         )
@@ -461,6 +489,7 @@ def _train(
             beta=beta,
             samples_per_s=pair_count / max(seconds, 1e-9),
             seconds=seconds,
+            val_r2=val_r2,  # rank 0's (the only one that validates)
         )
         history.append(record)
         score = selection_score(config, val_loss, val_t, val_q, mm_t, mm_q)
@@ -500,6 +529,7 @@ def _train(
             summary = (
                 f"epoch {epoch}/{config.epochs}: train {train_loss:.4f} (t {train_t:.4f}, q {train_q:.4f}) "
                 f"val {val_loss:.4f} (t {val_t:.4f}, q {val_q:.4f}) beta {record.beta:.3g} "
+                f"R2 {' '.join(f'{k} {v:.2f}' for k, v in val_r2.items())} "
                 f"{record.samples_per_s:.0f} pairs/s{' *best*' if is_best else ''}"
             )
             if config.progress:

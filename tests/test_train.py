@@ -171,3 +171,17 @@ def test_training_sets_the_statistics_and_a_plain_run_keeps_the_identity(folders
     torch.testing.assert_close(saved["regressor.scale"], scale.clamp_min(1e-6))
     plain, _ = run_training(folders, tmp_path / "plain", replace(tiny_config(tmp_path / "plain", epochs=1), standardize_targets=False))
     torch.testing.assert_close(plain.regressor.scale.cpu(), torch.ones(7))
+
+
+def test_component_r2_is_one_for_exact_zero_for_the_mean_and_ignores_the_quaternion_sign() -> None:
+    from endovo.train import POSE_COMPONENTS, component_r2
+
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(50, 4)) * [0.02, 0.02, 0.02, 0.0] + [0, 0, 0, 1]
+    targets = np.concatenate([rng.normal(size=(50, 3)), q / np.linalg.norm(q, axis=1, keepdims=True)], axis=1)
+    exact = component_r2(np.concatenate([targets[:, :3], -targets[:, 3:]], axis=1), targets)  # -q is the same rotation
+    assert list(exact) == list(POSE_COMPONENTS) and all(np.isclose(v, 1.0) for v in exact.values())
+    mean = component_r2(np.broadcast_to(targets.mean(axis=0), targets.shape), targets)
+    assert all(abs(v) < 1e-9 for v in mean.values())
+    worse = component_r2(targets[::-1], targets)
+    assert all(v < 0 for v in worse.values())
