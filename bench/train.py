@@ -107,6 +107,7 @@ def train_config(cfg: DictConfig, checkpoint_dir: Path) -> TrainConfig:
             beta=beta if beta == "auto" else float(beta),
             beta_init=float(value(cfg, "loss.beta_init")),
             standardize_targets=bool(value(cfg, "loss.standardize_targets")),
+            window_weight=float(value(cfg, "loss.window_weight")),
             augment_reverse=float(value(cfg, "augment.reverse")),
             augment_mirror=float(value(cfg, "augment.mirror")),
             learning_rate=float(t.get("learning_rate", 1e-3)),

@@ -10,7 +10,7 @@ makes sideways motion symmetric too.
 
 Targets are relative poses (..., 7) = translation (3) and unit quaternion x, y, z, w (4) of T_k,k+1, as the
 datasets yield them (`endovo.data.torch_dataset.relative_pose_targets`). Written by hand because these are
-two small closed forms on the project's own target layout; no library offers them on (..., 7) tensors.
+two small closed forms on the project's own target layout (endovo.models.pose_ops).
 """
 
 from __future__ import annotations
@@ -21,6 +21,8 @@ from typing import Any
 import numpy as np
 import torch
 from torch.utils.data import Dataset
+
+from endovo.models.pose_ops import invert_poses
 
 # Mirroring the image (x -> -x in the camera frame) conjugates every pose by S = diag(-1, 1, 1):
 # t -> S t, and a rotation about axis n by angle a becomes one about -S n by a, i.e. q -> (qx, -qy, -qz, qw).
@@ -47,18 +49,9 @@ class AugmentConfig:
         return self.reverse > 0 or self.mirror > 0
 
 
-def _rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """v (..., 3) rotated by unit quaternions q (..., 4) x, y, z, w."""
-    u, w = q[..., :3], q[..., 3:]
-    uv = torch.linalg.cross(u, v, dim=-1)
-    return v + 2.0 * (w * uv + torch.linalg.cross(u, uv, dim=-1))
-
-
 def invert_targets(targets: torch.Tensor) -> torch.Tensor:
-    """Inverse relative poses (..., 7): T^-1 = (-R^T t, conj(q)); w keeps its sign, so w >= 0 stays canonical."""
-    t, q = targets[..., :3], targets[..., 3:]
-    conj = torch.cat([-q[..., :3], q[..., 3:]], dim=-1)
-    return torch.cat([-_rotate(conj, t), conj], dim=-1)
+    """Inverse relative poses (..., 7) (`pose_ops.invert_poses`): the targets of a pair played backwards."""
+    return invert_poses(targets)
 
 
 def mirror_targets(targets: torch.Tensor) -> torch.Tensor:

@@ -39,7 +39,7 @@ from endovo import distributed
 from endovo.augment import AugmentConfig, AugmentedWindows, augmented_target_distribution
 from endovo.data.errors import DatasetError
 from endovo.geometry import canonicalize_quaternions, mean_relative_pose
-from endovo.models.loss import pose_loss
+from endovo.models.loss import pose_loss, window_loss
 from endovo.preprocess import network_input
 
 CHECKPOINT_VERSION = 2  # 2: the pose regressor is a PoseHead (linear + target statistics buffers)
@@ -63,6 +63,7 @@ class TrainConfig:
     min_delta: float = 0.0
     translation_scale: float = 1000.0  # targets' translation is regressed in millimetres (metres x 1000)
     standardize_targets: bool = True  # models with set_target_statistics regress z-scores (models/pose_head.py)
+    window_weight: float = 0.0  # weight of the chained-window loss (models/loss.py::window_loss) beside the pairs
     augment_reverse: float = 0.0  # probability of playing a training window backwards (endovo/augment.py)
     augment_mirror: float = 0.0  # probability of mirroring a training window left to right
     windows_per_epoch: int | None = None
@@ -319,6 +320,7 @@ def train_step(
     device: torch.device,
     weight: float = 1.0,
     ctx: distributed.Context | None = None,
+    window_weight: float = 0.0,
 ) -> tuple[float, float, float]:
     """One optimisation step over a batch of windows (BPTT through the window); returns (loss, loss_t, loss_q).
 
@@ -330,6 +332,8 @@ def train_step(
     target = scale_translation(batch["relative_pose"].to(device), translation_scale)
     pred, _ = model(pairs)
     total, loss_t, loss_q = pose_loss(pred, target, beta)
+    if window_weight > 0:  # the reported loss_t / loss_q stay the pairs' (beta = auto and the logs use them)
+        total = total + window_weight * window_loss(pred, target, beta)[0]
     values = (total.item(), loss_t.item(), loss_q.item())
     finite = all(math.isfinite(v) for v in values)
     if ctx is not None and not distributed.all_true(finite, ctx):
@@ -453,7 +457,7 @@ def _train(
         for index, batch in enumerate(batches):
             weight = distributed.shard_weight(batch["relative_pose"].shape[0], global_sizes[index], ctx.world_size)
             losses = train_step(net, optimizer, batch, mean, beta, config.translation_scale, device,
-                                weight=weight, ctx=ctx if ctx.active else None)
+                                weight=weight, ctx=ctx if ctx.active else None, window_weight=config.window_weight)
             if not all(math.isfinite(v) for v in losses):
                 raise NonFiniteLossError(
                     f"epoch {epoch}, batch {index}: the loss is {losses[0]} (translation {losses[1]}, "

@@ -17,6 +17,7 @@ import math
 import torch
 
 from endovo.models.pose_head import normalize_quaternion
+from endovo.models.pose_ops import chain_poses
 
 
 def canonicalize_quaternion(q: torch.Tensor) -> torch.Tensor:
@@ -47,6 +48,21 @@ def pose_loss(
     q_true = canonicalize_quaternion(target[..., 3:])
     loss_q = torch.linalg.vector_norm(q_pred - q_true, dim=-1).mean()
     return loss_t + beta * loss_q, loss_t, loss_q
+
+
+def window_loss(
+    pred: torch.Tensor, target: torch.Tensor, beta: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """`pose_loss` of the chained motion: pairs (B, S, 7) of a window are chained into the poses of every frame
+    in the window's first frame (pose_ops.chain_poses) and compared there, averaged over the S chained poses.
+
+    The per-pair loss does not see errors that add up (a small bias in every pair); this term does, since
+    that sum is what a trajectory drifts by. The predicted quaternions are normalised before chaining."""
+    if pred.shape != target.shape or pred.dim() < 2 or pred.shape[-1] != 7:
+        raise ValueError(f"window_loss expects pred and target windows (..., S, 7) of one shape, got "
+                         f"{tuple(pred.shape)} and {tuple(target.shape)}")
+    unit = torch.cat([pred[..., :3], normalize_quaternion(pred[..., 3:])], dim=-1)
+    return pose_loss(chain_poses(unit), chain_poses(target), beta)
 
 
 def estimate_beta(loss_t: float | torch.Tensor, loss_q: float | torch.Tensor) -> float:
