@@ -6,7 +6,8 @@
 Methods (conf/evaluate.yaml, `methods`): `learned` (a model trained by endovo-train: the newest FINISHED
 training run of its experiment and profile in MLflow, or an explicit `checkpoint`), `trivial` (zero_motion,
 constant_velocity), `slam` (live ORB-SLAM3) and `import` (a folder of trajectory files from another system).
-Every method gets one MLflow run in the study's experiment, with the layout bench/report.py reads (README).
+Every method gets one MLflow run in the study's experiment, with the layout bench/report/ reads (README; the
+metric, tag and artifact names are bench/schema.py's).
 A method whose evaluation already finished with the same inputs is skipped, so an interrupted run resumes.
 """
 
@@ -36,6 +37,7 @@ from tqdm import tqdm
 from baselines.importers import check_timestamps_match, load_trajectory
 from baselines.orbslam3.baseline import ConfigValueError, OrbSlam3Baseline
 from baselines.trivial import TRIVIAL_METHODS, mean_training_motion, trivial_relative_poses
+from bench import schema
 from bench.config import ConfigError, value
 from bench.generate import generate_simulated
 from bench.paths import CONFIG_DIR, resolve_path
@@ -132,7 +134,7 @@ def find_training_run(uri: str, experiment: str, profile: str) -> mlflow.entitie
         raise ConfigError(f"no MLflow experiment {experiment!r} at {uri}: train it first (endovo-train experiment={experiment})")
     runs = client.search_runs(
         [found.experiment_id],
-        filter_string=f"attributes.status = 'FINISHED' and tags.profile = '{profile}'",
+        filter_string=f"attributes.status = 'FINISHED' and tags.{schema.TAG_PROFILE} = '{profile}'",
         order_by=["attributes.start_time DESC"],
         max_results=1,
     )
@@ -160,7 +162,7 @@ def learned_checkpoint(spec: dict[str, Any], name: str, training_run: str | None
         return path
     target = work_dir / "training" / training_run
     target.mkdir(parents=True, exist_ok=True)
-    return Path(mlflow.artifacts.download_artifacts(run_id=training_run, artifact_path="checkpoints/best.pt",
+    return Path(mlflow.artifacts.download_artifacts(run_id=training_run, artifact_path=schema.BEST_CHECKPOINT,
                                                     dst_path=str(target), tracking_uri=uri))
 
 
@@ -188,8 +190,9 @@ def run_learned(spec: dict[str, Any], name: str, tests: list[TestSequence], trai
     if reset == "window" and (reset_every is None or reset_every < 1):
         reset_every = None
     frames = RGBDWindows([t.path for t in tests], preprocess, window=2, stride=1, cache_dir=cache_dir, progress=False)
-    output = MethodOutput(tags={"checkpoint": str(checkpoint), **({"training_run_id": training_run} if training_run else {})})
-    output.tags["lstm_reset_every"] = str(reset_every)
+    output = MethodOutput(tags={schema.TAG_CHECKPOINT: str(checkpoint),
+                                **({schema.TAG_TRAINING_RUN_ID: training_run} if training_run else {})})
+    output.tags[schema.TAG_LSTM_RESET_EVERY] = str(reset_every)
     for index, test in enumerate(tqdm(tests, desc=f"{name}", unit="seq", leave=False, disable=not progress)):
         prediction = predict_relative_poses(model, np.asarray(frames.rgbd(index)), state["mean"],
                                             float(state["translation_scale"]), reset_every=reset_every)
@@ -222,7 +225,7 @@ def run_slam(spec: dict[str, Any], name: str, tests: list[TestSequence], train_d
         vocabulary = baseline.prepare_vocabulary(train_dirs, cache_dir / "orbslam3")
     except ConfigValueError as exc:
         raise ConfigError(f"config key methods.{name}.{exc}") from None
-    output = MethodOutput(tags={"vocabulary": str(vocabulary)})
+    output = MethodOutput(tags={schema.TAG_VOCABULARY: str(vocabulary)})
     for test in tqdm(tests, desc=name, unit="seq", leave=False, disable=not progress):
         result = baseline.run(test.path, work_dir / name / test.name, vocabulary)
         output.stats[test.name] = dict(result.stats)
@@ -245,7 +248,7 @@ def run_import(spec: dict[str, Any], name: str, tests: list[TestSequence]) -> Me
     folder = resolve_path(str(folder))
     pattern = str(spec.get("pattern", "{sequence}.txt"))
     options = dict(spec.get("options") or {})
-    output = MethodOutput(tags={"import_path": str(folder), "format": str(spec.get("format"))})
+    output = MethodOutput(tags={schema.TAG_IMPORT_PATH: str(folder), schema.TAG_IMPORT_FORMAT: str(spec.get("format"))})
     for test in tests:
         path = folder / pattern.format(sequence=test.name)
         if not path.is_file():
@@ -314,19 +317,19 @@ def summary_metrics(frame: pd.DataFrame, alignment: str) -> tuple[dict[str, floa
         return float(values.mean()) if values.notna().any() else math.nan
 
     scalars = {
-        "eval/ate_rmse_mm": mean_of("ate_rmse"),
-        "eval/coverage": mean_of("coverage"),
-        "eval/time_per_frame_ms": mean_of("time_per_frame") * 1000.0,
+        schema.EVAL_ATE_RMSE_MM: mean_of("ate_rmse"),
+        schema.EVAL_COVERAGE: mean_of("coverage"),
+        schema.EVAL_TIME_PER_FRAME_MS: mean_of("time_per_frame") * 1000.0,
     }
     for other in ALIGNMENTS:
         part = frame[(frame["alignment"] == other) & (frame["metric"] == "ate_rmse")]["value"].astype(float)
         if part.notna().any():
-            scalars[f"eval/ate_{other}_rmse_mm"] = float(part.mean())
-    scalars["eval/sequences_failed"] = float(
+            scalars[schema.eval_ate_under(other)] = float(part.mean())
+    scalars[schema.EVAL_SEQUENCES_FAILED] = float(
         primary[(primary["metric"] == "coverage")]["value"].astype(float).eq(0.0).sum()
     )
     curves: dict[str, dict[int, float]] = {}
-    for metric, key in (("rpe_t_rmse", "eval/rpe_t_rmse_mm"), ("rpe_r_rmse", "eval/rpe_r_rmse_deg")):
+    for metric, key in (("rpe_t_rmse", schema.EVAL_RPE_T_RMSE_MM), ("rpe_r_rmse", schema.EVAL_RPE_R_RMSE_DEG)):
         rows = primary[primary["metric"] == metric]
         curves[key] = {int(round(length)): float(v) for length, v in rows.groupby("length_mm")["value"].mean().items()
                        if not math.isnan(v)}
@@ -345,7 +348,8 @@ def finished_evaluation(uri: str, study: str, key: str) -> str | None:
     if experiment is None:
         return None
     runs = client.search_runs([experiment.experiment_id],
-                              filter_string=f"attributes.status = 'FINISHED' and tags.eval_key = '{key}'", max_results=1)
+                              filter_string=f"attributes.status = 'FINISHED' and tags.{schema.TAG_EVAL_KEY} = '{key}'",
+                              max_results=1)
     return runs[0].info.run_id if runs else None
 
 
@@ -358,17 +362,17 @@ def log_method(frame: pd.DataFrame, output: MethodOutput, errors: dict[str, str]
             mlflow.log_metric(key, v, step=length)
     with tempfile.TemporaryDirectory() as tmp:
         tmp_path = Path(tmp)
-        frame.to_csv(tmp_path / "metrics.csv", index=False)
-        mlflow.log_artifact(str(tmp_path / "metrics.csv"))
-        for folder in ("trajectories", "ground_truth"):
+        frame.to_csv(tmp_path / schema.METRICS_CSV, index=False)
+        mlflow.log_artifact(str(tmp_path / schema.METRICS_CSV))
+        for folder in (schema.TRAJECTORIES_DIR, schema.GROUND_TRUTH_DIR):
             (tmp_path / folder).mkdir()
         for test in tests:
-            test.ground_truth.to_tum(tmp_path / "ground_truth" / f"{test.name}.txt")
+            test.ground_truth.to_tum(tmp_path / schema.ground_truth_artifact(test.name))
             if test.name in output.trajectories:
-                output.trajectories[test.name].to_tum(tmp_path / "trajectories" / f"{test.name}.txt")
-        mlflow.log_artifacts(str(tmp_path / "ground_truth"), "ground_truth")
-        mlflow.log_artifacts(str(tmp_path / "trajectories"), "trajectories")
-    mlflow.log_dict({"errors": errors, "stats": output.stats}, "sequences.json")
+                output.trajectories[test.name].to_tum(tmp_path / schema.trajectory_artifact(test.name))
+        mlflow.log_artifacts(str(tmp_path / schema.GROUND_TRUTH_DIR), schema.GROUND_TRUTH_DIR)
+        mlflow.log_artifacts(str(tmp_path / schema.TRAJECTORIES_DIR), schema.TRAJECTORIES_DIR)
+    mlflow.log_dict({"errors": errors, "stats": output.stats}, schema.SEQUENCES_JSON)
 
 
 # ---------------------------------------------------------------------------------------------- entry
@@ -407,7 +411,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             summary["methods"][name] = {"run_id": done, "reused": True}
             continue
         tags = standard_tags(name, profile, test_digest)
-        tags.update(study=study, kind=spec["kind"], alignment=spec["alignment"], run_type="evaluation", eval_key=key)
+        tags.update({schema.TAG_STUDY: study, schema.TAG_KIND: spec["kind"], schema.TAG_ALIGNMENT: spec["alignment"],
+                     schema.TAG_RUN_TYPE: schema.RUN_TYPE_EVALUATION, schema.TAG_EVAL_KEY: key})
         with tracked_run(uri, study, name, tags) as active:
             if spec["kind"] == "learned":
                 output = run_learned(spec, name, tests, training_run, uri, cache_dir, work_dir, progress)
@@ -418,8 +423,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             else:
                 output = run_import(spec, name, tests)
             mlflow.set_tags(output.tags)
-            mlflow.log_params({"lengths_mm": ",".join(f"{x:g}" for x in lengths), "alignments": ",".join(alignments),
-                               "test_sequences": len(tests), "profile": profile})
+            mlflow.log_params({schema.PARAM_LENGTHS_MM: ",".join(f"{x:g}" for x in lengths),
+                               schema.PARAM_ALIGNMENTS: ",".join(alignments), schema.PARAM_TEST_SEQUENCES: len(tests),
+                               schema.PARAM_PROFILE: profile})
             frame, errors = score_method(name, output, tests, alignments, lengths)
             log_method(frame, output, errors, tests, spec["alignment"])
             scalars, _ = summary_metrics(frame, spec["alignment"])

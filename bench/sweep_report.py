@@ -52,7 +52,8 @@ from bench.config import ConfigError, compose_config  # noqa: E402
 from bench.environment import describe_machine  # noqa: E402
 from bench.mlflow_server import ARTIFACTS_NAME, STORE_NAME, mlflow_server  # noqa: E402
 from bench.paths import PROJECT_ROOT, resolve_path  # noqa: E402
-from bench.report import write_atomically  # noqa: E402
+from bench import schema  # noqa: E402
+from bench.atomic import write_atomically  # noqa: E402
 from bench.sweep import child_runs, new_sweep_id, single_file_store  # noqa: E402
 
 DEFAULT_BETAS = "1,10,100,1000,auto"  # mm of translation error against unit quaternion error; auto: the paper's rule
@@ -61,7 +62,7 @@ DEFAULT_WORK = "outputs/sweep-beta"
 TABLE = "rmse_vs_beta.csv"
 FIGURE = "rmse_vs_beta.png"
 REPORT = "report.md"
-STUDY_TAG = "sweep_report_study"
+STUDY_TAG = schema.TAG_SWEEP_STUDY
 # train overrides that the evaluation needs too (the same data and caches)
 SHARED_KEYS = ("data_root", "data_seed", "cache_dir", "progress", "data")
 COLUMNS = ["beta", "beta_value", "status", "beta_final", "val_best_loss", "ate_rmse_mm", "length_mm",
@@ -144,7 +145,8 @@ def run_sweep(experiment: str, profile: str, betas: str, uri: str, jobs: int, sw
 def find_parent(uri: str, sweep_id: str) -> Run:
     """The newest parent run of the sweep with this id."""
     mlflow.set_tracking_uri(uri)
-    runs = mlflow.search_runs(filter_string=f"tags.sweep_id = '{sweep_id}' and tags.run_type = 'sweep'",
+    runs = mlflow.search_runs(filter_string=f"tags.{schema.TAG_SWEEP_ID} = '{sweep_id}' and "
+                                            f"tags.{schema.TAG_RUN_TYPE} = '{schema.RUN_TYPE_SWEEP}'",
                               search_all_experiments=True, output_format="list",
                               order_by=["attributes.start_time DESC"], max_results=1)
     if not runs:
@@ -153,7 +155,7 @@ def find_parent(uri: str, sweep_id: str) -> Run:
 
 
 def child_beta(run: Run) -> str:
-    return str(run.data.params.get("loss.beta", "unknown"))
+    return str(run.data.params.get(schema.PARAM_LOSS_BETA, "unknown"))
 
 
 def evaluate_child(child: Run, uri: str, profile: str, study: str, work_dir: Path, overrides: list[str]) -> str:
@@ -161,18 +163,19 @@ def evaluate_child(child: Run, uri: str, profile: str, study: str, work_dir: Pat
     from bench.evaluate import run as evaluate
 
     beta = child_beta(child)
-    name = f"{child.data.tags.get('method', 'model')}-beta={beta}"
+    name = f"{child.data.tags.get(schema.TAG_METHOD, 'model')}-beta={beta}"
     target = work_dir / child.info.run_id
     target.mkdir(parents=True, exist_ok=True)
-    checkpoint = mlflow.artifacts.download_artifacts(run_id=child.info.run_id, artifact_path="checkpoints/best.pt",
+    checkpoint = mlflow.artifacts.download_artifacts(run_id=child.info.run_id, artifact_path=schema.BEST_CHECKPOINT,
                                                      dst_path=str(target), tracking_uri=uri)
     cfg = compose_config("evaluate", [f"profile={profile}", f"study={study}", f"tracking.uri={uri}", *overrides])
     with open_dict(cfg):
         cfg.methods = {name: {"kind": "learned", "checkpoint": str(checkpoint), "lstm_reset": "window"}}
         cfg.run_methods = [name]
     run_id = str(evaluate(cfg)["methods"][name]["run_id"])
-    tags = {"beta": beta, "training_run_id": child.info.run_id, "sweep_id": child.data.tags.get("sweep_id", ""),
-            "sweep_parent_run_id": child.data.tags.get("mlflow.parentRunId", "")}
+    tags = {schema.TAG_BETA: beta, schema.TAG_TRAINING_RUN_ID: child.info.run_id,
+            schema.TAG_SWEEP_ID: child.data.tags.get(schema.TAG_SWEEP_ID, ""),
+            schema.TAG_SWEEP_PARENT_RUN_ID: child.data.tags.get(schema.TAG_MLFLOW_PARENT_RUN_ID, "")}
     client = MlflowClient(uri)
     for key, text in tags.items():
         client.set_tag(run_id, key, text)
@@ -211,12 +214,13 @@ def evaluation_runs(uri: str, study: str, parent_run_id: str) -> dict[str, Run]:
     if experiment is None:
         return {}
     runs = mlflow.search_runs([experiment.experiment_id], output_format="list",
-                              filter_string=f"tags.sweep_parent_run_id = '{parent_run_id}' and "
-                                            "tags.run_type = 'evaluation' and attributes.status = 'FINISHED'",
+                              filter_string=f"tags.{schema.TAG_SWEEP_PARENT_RUN_ID} = '{parent_run_id}' and "
+                                            f"tags.{schema.TAG_RUN_TYPE} = '{schema.RUN_TYPE_EVALUATION}' and "
+                                            "attributes.status = 'FINISHED'",
                               order_by=["attributes.start_time DESC"])
     found: dict[str, Run] = {}
     for run in runs:
-        found.setdefault(run.data.tags.get("training_run_id", ""), run)
+        found.setdefault(run.data.tags.get(schema.TAG_TRAINING_RUN_ID, ""), run)
     return found
 
 
@@ -246,22 +250,22 @@ def sweep_table(uri: str, parent_run_id: str, study: str, length_mm: float | Non
     curves = []
     for child in children:
         run = evaluations.get(child.info.run_id)
-        curves.append((curve(client, run, "eval/rpe_t_rmse_mm"), curve(client, run, "eval/rpe_r_rmse_deg")))
+        curves.append((curve(client, run, schema.EVAL_RPE_T_RMSE_MM), curve(client, run, schema.EVAL_RPE_R_RMSE_DEG)))
     length = pick_length(curves, length_mm)
     rows = []
     for child, (rpe_t, rpe_r) in zip(children, curves):
         run = evaluations.get(child.info.run_id)
         metrics = child.data.metrics
-        error = child.data.tags.get("error", "") if child.info.status != "FINISHED" else ""
+        error = child.data.tags.get(schema.TAG_ERROR, "") if child.info.status != "FINISHED" else ""
         if child.info.status == "FINISHED" and run is None:
             error = "not evaluated (no FINISHED evaluation run in the study)"
         rows.append({
             "beta": child_beta(child),
             "beta_value": beta_value(child_beta(child)),
             "status": child.info.status,
-            "beta_final": metrics.get("train/beta_final", math.nan),
-            "val_best_loss": metrics.get("val/best_loss", math.nan),
-            "ate_rmse_mm": run.data.metrics.get("eval/ate_rmse_mm", math.nan) if run else math.nan,
+            "beta_final": metrics.get(schema.TRAIN_BETA_FINAL, math.nan),
+            "val_best_loss": metrics.get(schema.VAL_BEST_LOSS, math.nan),
+            "ate_rmse_mm": run.data.metrics.get(schema.EVAL_ATE_RMSE_MM, math.nan) if run else math.nan,
             "length_mm": length,
             "rpe_t_rmse_mm": rpe_t.get(length, math.nan),
             "rpe_r_rmse_deg": rpe_r.get(length, math.nan),
@@ -343,13 +347,13 @@ TABLE_COLUMNS = {"beta": "β", "status": "status", "beta_final": "β at end (aut
 
 def markdown(frame: pd.DataFrame, parent: Run, study: str, uri: str) -> str:
     tags = parent.data.tags
-    sweep_id = tags.get("sweep_id", "")
+    sweep_id = tags.get(schema.TAG_SWEEP_ID, "")
     length = frame["length_mm"].iloc[0] if len(frame) else math.nan
     lines = [
         f"# Sweep of the loss weight beta: {sweep_id}",
         "",
         (f"Parent run `{parent.info.run_id}` ({parent.info.status}) in MLflow at `{uri}`; training overrides "
-         f"`{tags.get('overrides', '')}`; profile `{tags.get('profile', '')}`; evaluation study `{study}` (learned "
+         f"`{tags.get(schema.TAG_OVERRIDES, '')}`; profile `{tags.get(schema.TAG_PROFILE, '')}`; evaluation study `{study}` (learned "
          f"methods: no scale alignment). RPE at {length:g} mm of path; ATE over whole sequences. val/best_loss is "
          "val_t + β·val_q, so it does not compare across betas. Rebuild: "
          f"`python -m bench.sweep_report --report-only --sweep-id {sweep_id} --tracking-uri {uri}`."),
@@ -378,14 +382,14 @@ def build_report(uri: str, parent_run_id: str, out_dir: Path, study: str | None 
     """Write out_dir (atomically) from the parent's children and their evaluation runs; the table."""
     client = MlflowClient(uri)
     parent = client.get_run(parent_run_id)
-    study = study or parent.data.tags.get(STUDY_TAG) or study_name(parent.data.tags.get("profile", "cpu"))
+    study = study or parent.data.tags.get(STUDY_TAG) or study_name(parent.data.tags.get(schema.TAG_PROFILE, "cpu"))
     frame = sweep_table(uri, parent_run_id, study, length_mm)
 
     def fill(folder: Path) -> pd.DataFrame:
         frame.to_csv(folder / TABLE, index=False)
         plot(frame, folder / FIGURE)
         (folder / REPORT).write_text(markdown(frame, parent, study, uri) + f"\n![RMSE against beta]({FIGURE})\n")
-        meta = {"sweep_id": parent.data.tags.get("sweep_id"), "parent_run_id": parent_run_id, "study": study,
+        meta = {"sweep_id": parent.data.tags.get(schema.TAG_SWEEP_ID), "parent_run_id": parent_run_id, "study": study,
                 "tracking_uri": uri, "parent_status": parent.info.status}
         (folder / "sweep.json").write_text(json.dumps(meta, indent=2) + "\n")
         return frame

@@ -29,18 +29,14 @@ from scipy.spatial.transform import Rotation  # noqa: E402
 
 from bench.config import compose_config  # noqa: E402
 from bench.paths import PROJECT_ROOT  # noqa: E402
-from bench.report import (  # noqa: E402
-    ReportError,
-    ReportResult,
-    build_report,
-    find_evaluation_runs,
-    format_value,
-    load_samples,
-    read_metrics_csv,
-    select_lengths,
-    summary_markdown,
-    summary_table,
-)
+from bench.atomic import write_atomically  # noqa: E402
+from bench.report import ReportError, ReportResult, build_report  # noqa: E402
+from bench.report.app import report_options  # noqa: E402
+from bench.report.core import format_value  # noqa: E402
+from bench.report.markdown import summary_markdown  # noqa: E402
+from bench.report.mlflow_io import find_evaluation_runs, load_samples  # noqa: E402
+from bench.report.stats import comparison_lines, paired_wins  # noqa: E402
+from bench.report.tables import read_metrics_csv, select_lengths, summary_table  # noqa: E402
 from bench.tracking import tracked_run  # noqa: E402
 from endovo.evaluate import FRAME_COLUMNS, error_vs_length, evaluate, results_to_frame  # noqa: E402
 from endovo.trajectory import Trajectory  # noqa: E402
@@ -448,8 +444,6 @@ def test_logged_metrics_that_disagree_with_metrics_csv_are_flagged(store: Store,
 
 def test_the_config_resolves_out_dir_from_the_project_root() -> None:
     cfg = compose_config("report", ["study=my-study"])
-    from bench.report import report_options
-
     assert cfg.out_dir == "results/my-study" and cfg.experiment == "my-study"
     assert report_options(cfg)["dpi"] == 150 and report_options(cfg)["lengths_mm"] is None
     from bench.paths import resolve_path
@@ -475,8 +469,6 @@ def test_endovo_report_exits_2_naming_the_study_and_store(store: Store, tmp_path
 
 
 def test_a_method_worse_than_a_trivial_baseline_is_said_not_to_beat_it() -> None:
-    from bench.report import comparison_lines
-
     def row(method: str, kind: str, t: float, r: float) -> dict:
         return {"method": method, "kind": kind, "alignment": "none", "ate_rmse_mm": 3.0 * t,
                 "rpe_t_rmse_mm@10": t, "rpe_r_rmse_deg@10": r, "rpe_t_rmse_mm@50": 4.0 * t, "rpe_r_rmse_deg@50": r}
@@ -493,8 +485,6 @@ def test_a_method_worse_than_a_trivial_baseline_is_said_not_to_beat_it() -> None
 
 
 def test_a_failed_build_leaves_the_previous_report_untouched(tmp_path: Path) -> None:
-    from bench.report import write_atomically
-
     out = tmp_path / "results" / "study"
     write_atomically(out, lambda folder: (folder / "report.md").write_text("first"))
 
@@ -514,8 +504,6 @@ def _per_sequence(method: str, values: list[float], length_mm: float = 50.0) -> 
 
 
 def test_a_lower_mean_beats_a_baseline_only_when_most_sequences_agree() -> None:
-    from bench.report import comparison_lines, paired_wins
-
     def row(method: str, kind: str, t: float) -> dict:
         return {"method": method, "kind": kind, "alignment": "none", "ate_rmse_mm": 3.0 * t,
                 "rpe_t_rmse_mm@50": t, "rpe_r_rmse_deg@50": 1.0}
@@ -537,3 +525,13 @@ def test_a_lower_mean_beats_a_baseline_only_when_most_sequences_agree() -> None:
     assert lines[3] == "Verdict: GoogLeNet does not beat zero_motion in translation RPE at 50 mm."
     # without per-sequence rows, the lower mean alone decides (the old rule)
     assert comparison_lines(summary, [50.0], 50.0)[3].startswith("Verdict: GoogLeNet beats every")
+
+
+def test_the_pure_report_modules_load_without_mlflow_hydra_or_plotting() -> None:
+    """Tables, statistics, checks and Markdown are plain pandas/scipy: usable (and testable) without a store."""
+    import subprocess
+
+    code = ("import sys, bench.report.tables, bench.report.stats, bench.report.checks, bench.report.markdown; "
+            "print(sorted({m.split('.')[0] for m in sys.modules} & {'mlflow', 'hydra', 'matplotlib', 'seaborn'}))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=PROJECT_ROOT)
+    assert done.stdout.strip() == "[]"

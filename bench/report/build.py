@@ -1,0 +1,97 @@
+"""build_report: read a study's runs from MLflow, compute every table, note and figure, write the folder
+atomically and log it as a `report` run. The one place that puts the other modules together."""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+
+from bench.report import mlflow_io  # first: sets the MLflow environment before mlflow loads
+
+from mlflow.exceptions import MlflowException  # noqa: E402
+from mlflow.tracking import MlflowClient  # noqa: E402
+
+from bench.atomic import write_atomically  # noqa: E402
+from bench.environment import describe_machine  # noqa: E402
+from bench.report.checks import consistency_notes, failure_notes, missing_rpe_notes  # noqa: E402
+from bench.report.core import MethodRun, ReportError  # noqa: E402
+from bench.report.figures import figure_drawer  # noqa: E402
+from bench.report.markdown import ReportContent, render_markdown  # noqa: E402
+from bench.report.stats import comparison_lines  # noqa: E402
+from bench.report.tables import (  # noqa: E402
+    ate_by_alignment,
+    class_table,
+    primary_rows,
+    sample_sequences,
+    select_lengths,
+    summary_table,
+)
+
+
+@dataclass
+class ReportResult:
+    """What a build wrote and from which runs; `summary` holds the main table's numbers (one row per method)."""
+
+    out_dir: Path
+    report_md: Path
+    metrics_csv: Path
+    figures: dict[str, Path]
+    runs: list[MethodRun]
+    summary: pd.DataFrame
+    lengths_mm: list[float]
+    notes: list[str] = field(default_factory=list)
+    report_run_id: str | None = None
+
+
+def _write_files(built: Path, frame: pd.DataFrame, history: pd.DataFrame, draw: Callable[[Path], list[str]],
+                 content: ReportContent) -> None:
+    frame.to_csv(built / "metrics.csv", index=False)
+    history.to_csv(built / "loss_curves.csv", index=False)
+    content.figures = draw(built)
+    (built / "report.md").write_text(render_markdown(content))
+
+
+def build_report(tracking_uri: str, study: str, out_dir: Path, *, experiment: str | None = None,
+                 lengths_mm: Sequence[float] | None = None, reference_length_mm: float = 50.0,
+                 sample_count: int = 4, dpi: int = 150, log_to_mlflow: bool = True) -> ReportResult:
+    """Rebuild a study's report from its tracked evaluation runs, write it atomically and log it to MLflow."""
+    experiment = experiment or study
+    try:
+        client = MlflowClient(tracking_uri)
+    except MlflowException as exc:
+        raise ReportError(f"tracking store {tracking_uri}: {exc.message}") from None
+    runs = mlflow_io.find_evaluation_runs(client, tracking_uri, study, experiment)
+    with tempfile.TemporaryDirectory(prefix="endovo-report-") as downloads:
+        frame = mlflow_io.load_frame(client, runs, Path(downloads))
+        primary = primary_rows(frame, runs)
+        lengths = select_lengths(primary, lengths_mm)
+        summary = summary_table(primary, runs, lengths)
+        ate = ate_by_alignment(frame, runs)
+        sequences = sample_sequences(primary, sample_count)
+        tracks, track_notes = mlflow_io.load_samples(client, runs, sequences, Path(downloads))
+        history, loss_notes = mlflow_io.training_histories(client, runs)
+        errors = mlflow_io.all_sequence_errors(client, runs, Path(downloads))
+        curves = mlflow_io.logged_curves(client, runs)
+    notes = (failure_notes(runs, summary, errors) + consistency_notes(runs, summary, lengths, ate, curves)
+             + missing_rpe_notes(primary, runs, lengths) + track_notes)
+    content = ReportContent(study=study, experiment=experiment, uri=tracking_uri, runs=runs, lengths=lengths,
+                            reference_mm=reference_length_mm, summary=summary, ate=ate,
+                            classes=class_table(primary, runs, lengths),
+                            comparison=comparison_lines(summary, lengths, reference_length_mm, primary),
+                            loss_notes=loss_notes, notes=notes, figures=[], machine=describe_machine())
+    draw = figure_drawer(primary, runs, lengths, tracks, sequences, history, dpi)
+    write_atomically(out_dir, lambda built: _write_files(built, frame, history, draw, content))
+    result = ReportResult(out_dir=out_dir, report_md=out_dir / "report.md", metrics_csv=out_dir / "metrics.csv",
+                          figures={name: out_dir / name for name in content.figures}, runs=runs, summary=summary,
+                          lengths_mm=lengths, notes=loss_notes + notes)
+    if log_to_mlflow:
+        try:
+            result.report_run_id = mlflow_io.log_report(tracking_uri, experiment, study, out_dir, runs, lengths)
+        except MlflowException as exc:
+            raise ReportError(f"the report is written to {out_dir}, but logging it to {tracking_uri} failed: "
+                              f"{exc.message}") from None
+    return result

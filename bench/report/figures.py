@@ -1,0 +1,220 @@
+"""The report's seaborn/matplotlib figures (headless, Agg): error against trajectory length (all methods, the
+traditional ones, per trajectory class), sample trajectories (top view) and the training loss curves."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from bench.report.core import PLOTTED_LOSSES, REFERENCE_METHOD, MethodRun, SampleTrack, class_rank
+from bench.report.tables import at_lengths
+from endovo.evaluate import error_vs_length
+
+KIND_STYLES = {"learned": ("", "o"), "slam": ((4, 2), "s"), "import": ((4, 1, 1, 1), "D"), "trivial": ((1, 1.5), "X")}
+
+
+def _pyplot() -> Any:
+    """pyplot on the Agg backend: reports are written headless (CI, clusters, no display)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def palette(runs: Sequence[MethodRun]) -> dict[str, Any]:
+    """One colour per method, the same in every figure."""
+    import seaborn as sns
+
+    colours = sns.color_palette("colorblind", max(len(runs), 1))
+    return {run.method: colours[i % len(colours)] for i, run in enumerate(runs)}
+
+
+def _labels(runs: Sequence[MethodRun]) -> dict[str, str]:
+    """Legend labels that say which alignment each method was scored with."""
+    return {run.method: f"{run.method} ({run.alignment})" for run in runs}
+
+
+def _save(fig: Any, path: Path, dpi: int) -> None:
+    fig.savefig(path, dpi=dpi)
+    _pyplot().close(fig)
+
+
+def _shared_legend(fig: Any, axes: Iterable[Any]) -> None:
+    """One legend beside the panels instead of one per panel."""
+    handles, labels = [], []
+    for ax in axes:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            if label not in labels:
+                handles.append(handle)
+                labels.append(label)
+        if ax.get_legend() is not None:
+            ax.get_legend().remove()
+    if handles:
+        fig.legend(handles, labels, loc="outside right center", frameon=False)
+
+
+def _curve_panel(ax: Any, rows: pd.DataFrame, runs: Sequence[MethodRun], colours: dict[str, Any], ylabel: str,
+                 title: str) -> None:
+    """One panel of RMSE against length; the line style says the kind, so coinciding baselines stay visible."""
+    import seaborn as sns
+
+    labels = _labels(runs)
+    present = [r for r in runs if r.method in set(rows["method"])]
+    data = rows.assign(label=rows["method"].map(labels))
+    styles = {labels[r.method]: KIND_STYLES.get(r.kind, ("", "o")) for r in present}
+    sns.lineplot(data=data, x="length_mm", y="value", hue="label", style="label",
+                 hue_order=[labels[r.method] for r in present], style_order=[labels[r.method] for r in present],
+                 dashes={k: v[0] for k, v in styles.items()}, markers={k: v[1] for k, v in styles.items()},
+                 palette={labels[r.method]: colours[r.method] for r in present}, ax=ax)
+    ax.set(xlabel="trajectory length (mm)", ylabel=ylabel, title=title)
+
+
+def plot_error_vs_length(curves: pd.DataFrame, runs: Sequence[MethodRun], colours: dict[str, Any], path: Path,
+                         dpi: int, title: str) -> None:
+    """The paper's fig:error_vs_length: translation and rotation RMSE against trajectory length."""
+    import seaborn as sns
+
+    plt = _pyplot()
+    methods = {r.method for r in runs}
+    rows = curves[curves["method"].isin(methods)]
+    with sns.axes_style("whitegrid"):
+        fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), layout="constrained")
+        _curve_panel(axes[0], rows[rows["metric"] == "rpe_t_rmse"], runs, colours, "translation RMSE (mm)",
+                     "translation")
+        _curve_panel(axes[1], rows[rows["metric"] == "rpe_r_rmse"], runs, colours, "rotation RMSE (deg)",
+                     "rotation")
+        fig.suptitle(title)
+        _shared_legend(fig, axes)
+        _save(fig, path, dpi)
+
+
+def plot_error_vs_length_by_class(curves: pd.DataFrame, runs: Sequence[MethodRun], colours: dict[str, Any],
+                                  path: Path, dpi: int) -> bool:
+    """Translation (top) and rotation (bottom) RMSE against length, one column per trajectory class."""
+    import seaborn as sns
+
+    plt = _pyplot()
+    classed = curves[curves["trajectory_class"] != "all"]
+    classes = sorted(classed["trajectory_class"].unique(), key=class_rank)
+    if not classes:
+        return False
+    with sns.axes_style("whitegrid"):
+        fig, axes = plt.subplots(2, len(classes), figsize=(4 * len(classes) + 2.5, 7), squeeze=False,
+                                 sharey="row", layout="constrained")
+        for j, name in enumerate(classes):
+            rows = classed[classed["trajectory_class"] == name]
+            _curve_panel(axes[0, j], rows[rows["metric"] == "rpe_t_rmse"], runs, colours, "translation RMSE (mm)",
+                         f"{name}: translation")
+            _curve_panel(axes[1, j], rows[rows["metric"] == "rpe_r_rmse"], runs, colours, "rotation RMSE (deg)",
+                         f"{name}: rotation")
+            axes[0, j].set_xlabel("")
+        _shared_legend(fig, axes.ravel())
+        _save(fig, path, dpi)
+    return True
+
+
+def plot_trajectories(tracks: Sequence[SampleTrack], runs: Sequence[MethodRun], sequences: Sequence[str],
+                      classes: dict[str, str], colours: dict[str, Any], path: Path, dpi: int, title: str) -> bool:
+    """Sample trajectories with their ground truth, top view (x-z plane of the world frame) in mm."""
+    import seaborn as sns
+
+    plt = _pyplot()
+    methods = [r.method for r in runs]
+    tracks = [t for t in tracks if t.method in methods]
+    if not tracks:
+        return False
+    labels = _labels(runs)
+    cols = min(2, len(sequences))
+    rows = math.ceil(len(sequences) / cols)
+    with sns.axes_style("whitegrid"):
+        fig, axes = plt.subplots(rows, cols, figsize=(5 * cols + 2.5, 4.5 * rows), squeeze=False,
+                                 layout="constrained")
+        for ax, sequence in zip(axes.ravel(), sequences):
+            shown = sorted((t for t in tracks if t.sequence == sequence), key=lambda t: methods.index(t.method))
+            if shown:
+                gt = shown[0].ground_truth_mm
+                ax.plot(gt[:, 0], gt[:, 2], color="black", linestyle="--", linewidth=1.5, label="ground truth")
+            for track in shown:
+                ax.plot(track.estimate_mm[:, 0], track.estimate_mm[:, 2], color=colours[track.method],
+                        linewidth=1.2, label=labels[track.method])
+            ax.set(xlabel="x (mm)", ylabel="z (mm)", title=f"{sequence} ({classes.get(sequence, 'no class')})")
+            ax.set_aspect("equal", adjustable="datalim")
+        for ax in axes.ravel()[len(sequences):]:
+            ax.set_visible(False)
+        fig.suptitle(title)
+        _shared_legend(fig, axes.ravel())
+        _save(fig, path, dpi)
+    return True
+
+
+def plot_loss_curves(history: pd.DataFrame, runs: Sequence[MethodRun], path: Path, dpi: int) -> bool:
+    """Training and validation loss per epoch of each learned method (the paper's fig:loss_goodfit)."""
+    import seaborn as sns
+
+    plt = _pyplot()
+    shown = history[history["metric"].isin(list(PLOTTED_LOSSES))]
+    methods = [r.method for r in runs if r.method in set(shown["method"])]
+    if not methods:
+        return False
+    with sns.axes_style("whitegrid"):
+        fig, axes = plt.subplots(1, len(methods), figsize=(4.5 * len(methods) + 1.5, 3.8), squeeze=False,
+                                 layout="constrained")
+        for ax, method in zip(axes[0], methods):
+            rows = shown[shown["method"] == method].assign(split=lambda d: d["metric"].map(PLOTTED_LOSSES))
+            sns.lineplot(data=rows, x="epoch", y="value", hue="split", hue_order=list(PLOTTED_LOSSES.values()),
+                         marker="o", ax=ax)
+            if (rows["value"] > 0).all():
+                ax.set_yscale("log")
+            ax.set(xlabel="epoch", ylabel="loss", title=method)
+        _shared_legend(fig, axes[0])
+        _save(fig, path, dpi)
+    return True
+
+
+def traditional_runs(runs: Sequence[MethodRun]) -> list[MethodRun]:
+    """SLAM and trivial methods with the reference learned method, as the paper's *_trad figures."""
+    learned = [r for r in runs if r.kind == "learned"]
+    others = [r for r in runs if r.kind != "learned"]
+    if not others:
+        return []
+    reference = next((r for r in learned if r.method == REFERENCE_METHOD), learned[0] if learned else None)
+    return ([reference] if reference else []) + others
+
+
+def figure_drawer(primary: pd.DataFrame, runs: list[MethodRun], lengths: list[float], tracks: list[SampleTrack],
+                  sequences: list[str], history: pd.DataFrame, dpi: int) -> Callable[[Path], list[str]]:
+    """A function drawing every figure that has data into a folder and returning the file names."""
+    colours = palette(runs)
+    selected = at_lengths(primary, lengths)
+    overall = error_vs_length(selected)
+    by_class = error_vs_length(selected[selected["trajectory_class"].notna()], per_class=True)
+    classes = primary.drop_duplicates("sequence").set_index("sequence")["trajectory_class"].dropna().to_dict()
+    learned = [r for r in runs if r.kind == "learned"]
+    trad = traditional_runs(runs)
+
+    def draw(folder: Path) -> list[str]:
+        written = ["error_vs_length.png"]
+        plot_error_vs_length(overall, runs, colours, folder / "error_vs_length.png", dpi,
+                             "RMSE against trajectory length, all methods")
+        if trad:
+            plot_error_vs_length(overall, trad, colours, folder / "error_vs_length_trad.png", dpi,
+                                 "RMSE against trajectory length, traditional and trivial methods")
+            written.append("error_vs_length_trad.png")
+        if plot_error_vs_length_by_class(by_class, runs, colours, folder / "error_vs_length_by_class.png", dpi):
+            written.append("error_vs_length_by_class.png")
+        for name, group, title in (("trajectories.png", learned, "learned methods"),
+                                   ("trajectories_trad.png", trad, "traditional and trivial methods")):
+            if group and plot_trajectories(tracks, group, sequences, classes, colours, folder / name, dpi,
+                                           f"Sample test trajectories, {title} (top view)"):
+                written.append(name)
+        if plot_loss_curves(history, runs, folder / "loss_curves.png", dpi):
+            written.append("loss_curves.png")
+        return written
+
+    return draw

@@ -1,0 +1,106 @@
+"""The names runs are tracked under in MLflow: one place for every metric, tag, param, artifact and run type
+that one entry point writes and another reads back.
+
+endovo-evaluate (bench/evaluate.py) writes the evaluation runs; endovo-report (bench/report/) and the beta
+sweep's report (bench/sweep_report.py) read them, and the training metrics of bench/train.py. A name changed
+here changes on both sides, so a report can never look for a key the evaluation stopped writing. Plain
+constants only: importing this module loads nothing (no MLflow, no Hydra).
+"""
+
+from __future__ import annotations
+
+# --- run types (tag RUN_TYPE) -----------------------------------------------------------------------------------
+
+RUN_TYPE_TRAINING = "training"
+RUN_TYPE_EVALUATION = "evaluation"
+RUN_TYPE_REPORT = "report"
+RUN_TYPE_SWEEP = "sweep"
+
+# --- tags -------------------------------------------------------------------------------------------------------
+
+TAG_RUN_TYPE = "run_type"
+TAG_STUDY = "study"                      # an evaluation's study: the MLflow experiment the report reads
+TAG_METHOD = "method"                    # the method's name (conf/evaluate.yaml methods key; training: the model)
+TAG_KIND = "kind"                        # learned, trivial, slam or import
+TAG_ALIGNMENT = "alignment"              # the method's own alignment: none, se3 or sim3
+TAG_EVAL_KEY = "eval_key"                # hash of an evaluation's inputs: a FINISHED run with it is reused
+TAG_SEED = "seed"                        # training seed (str of an int); evaluations of a learned method per seed
+TAG_TRAINING_RUN_ID = "training_run_id"  # the training run a learned method's evaluation used
+TAG_PROFILE = "profile"
+TAG_GIT_COMMIT = "git_commit"
+TAG_DATASET_DIGEST = "dataset_digest"
+TAG_CHECKPOINT = "checkpoint"
+TAG_LSTM_RESET_EVERY = "lstm_reset_every"
+TAG_VOCABULARY = "vocabulary"
+TAG_IMPORT_PATH = "import_path"
+TAG_IMPORT_FORMAT = "format"
+TAG_TRAINING_KEY = "training_key"
+TAG_OVERRIDES = "overrides"
+TAG_ERROR = "error"                      # why a sweep job failed
+# the beta sweep (bench/sweep.py writes the sweep tags, bench/sweep_report.py the evaluation's)
+TAG_SWEEP_ID = "sweep_id"
+TAG_SWEEP_PARENT_RUN_ID = "sweep_parent_run_id"
+TAG_SWEEP_STUDY = "sweep_report_study"
+TAG_BETA = "beta"
+TAG_MLFLOW_PARENT_RUN_ID = "mlflow.parentRunId"
+
+# --- params -----------------------------------------------------------------------------------------------------
+
+PARAM_SEED = "seed"                      # training: the flattened config's top-level `seed`
+PARAM_LOSS_BETA = "loss.beta"            # training: the loss weight the beta sweep varies
+PARAM_LENGTHS_MM = "lengths_mm"          # evaluation and report
+PARAM_ALIGNMENTS = "alignments"          # evaluation
+PARAM_TEST_SEQUENCES = "test_sequences"  # evaluation
+PARAM_PROFILE = "profile"                # evaluation
+PARAM_SOURCE_PREFIX = "source."          # report: source.<method> = the evaluation run it used
+
+# --- evaluation metrics (means over the test sequences, under the method's own alignment) ------------------------
+
+EVAL_ATE_RMSE_MM = "eval/ate_rmse_mm"
+EVAL_COVERAGE = "eval/coverage"
+EVAL_TIME_PER_FRAME_MS = "eval/time_per_frame_ms"
+EVAL_SEQUENCES_FAILED = "eval/sequences_failed"
+EVAL_RPE_T_RMSE_MM = "eval/rpe_t_rmse_mm"      # a curve: step = path length in whole mm
+EVAL_RPE_R_RMSE_DEG = "eval/rpe_r_rmse_deg"    # a curve: step = path length in whole mm
+
+
+def eval_ate_under(alignment: str) -> str:
+    """The mean ATE RMSE under one alignment, e.g. `eval/ate_sim3_rmse_mm` (every alignment evaluated)."""
+    return f"eval/ate_{alignment}_rmse_mm"
+
+
+# --- training metrics (per epoch: step = epoch; the rest once at the end) ---------------------------------------
+
+TRAIN_LOSS = "train/loss"
+TRAIN_LOSS_T = "train/loss_t"
+TRAIN_LOSS_Q = "train/loss_q"
+TRAIN_LR = "train/lr"
+TRAIN_BETA = "train/beta"
+TRAIN_PAIRS_PER_S = "train/pairs_per_s"
+VAL_LOSS = "val/loss"
+VAL_LOSS_T = "val/loss_t"
+VAL_LOSS_Q = "val/loss_q"
+VAL_SELECTION_SCORE = "val/selection_score"
+VAL_BEST_RELATIVE_SCORE = "val/best_relative_score"
+VAL_BEST_LOSS = "val/best_loss"
+VAL_MEAN_MOTION_LOSS = "val/mean_motion_loss"
+VAL_MEAN_MOTION_LOSS_T = "val/mean_motion_loss_t"
+VAL_MEAN_MOTION_LOSS_Q = "val/mean_motion_loss_q"
+TRAIN_BETA_FINAL = "train/beta_final"
+TRAIN_BEST_EPOCH = "train/best_epoch"
+
+# --- artifacts --------------------------------------------------------------------------------------------------
+
+METRICS_CSV = "metrics.csv"              # evaluation: the tidy rows of endovo.evaluate.FRAME_COLUMNS
+SEQUENCES_JSON = "sequences.json"        # evaluation: {"errors": {sequence: message}, "stats": {...}}
+TRAJECTORIES_DIR = "trajectories"        # evaluation: trajectories/<sequence>.txt (TUM), the estimates
+GROUND_TRUTH_DIR = "ground_truth"        # evaluation: ground_truth/<sequence>.txt (TUM)
+BEST_CHECKPOINT = "checkpoints/best.pt"  # training: the checkpoint a learned method is evaluated from
+
+
+def trajectory_artifact(sequence: str) -> str:
+    return f"{TRAJECTORIES_DIR}/{sequence}.txt"
+
+
+def ground_truth_artifact(sequence: str) -> str:
+    return f"{GROUND_TRUTH_DIR}/{sequence}.txt"
