@@ -16,6 +16,7 @@ import torch
 from torch import nn
 
 from endovo.geometry import chain_relative_poses, poses_from_translations_quaternions
+from endovo.models.symmetric import TimeSymmetric
 from endovo.preprocess import network_input
 from endovo.trajectory import Trajectory
 
@@ -35,10 +36,12 @@ def predict_relative_poses(
     translation_scale: float,
     reset_every: int | None = None,
     chunk: int = 64,
+    time_symmetric: bool = False,
 ) -> Prediction:
     """(N, 4, H, W) uint8 RGB-D frames of one sequence -> the model's N-1 relative poses T_k,k+1.
 
     The network regresses translation in `translation_scale` units per metre (checkpoints store it).
+    `time_symmetric` averages each pair's pose with the inverse of the swapped pair's (models/symmetric.py).
     """
     if rgbd.ndim != 4 or rgbd.shape[1] != 4 or rgbd.shape[0] < 2:
         raise ValueError(f"expected (N >= 2, 4, H, W) RGB-D frames, got {rgbd.shape}")
@@ -46,6 +49,7 @@ def predict_relative_poses(
         raise ValueError(f"reset_every must be a positive number of pairs or None, got {reset_every}")
     step = chunk if reset_every is None else reset_every
     device = next(model.parameters()).device
+    model = TimeSymmetric(model) if time_symmetric else model
     model.eval()
     outputs: list[torch.Tensor] = []
     state = None
@@ -68,7 +72,7 @@ def trajectory_from_relatives(
     """Chain N-1 relative poses from the ground truth's first pose into a camera-to-world trajectory.
 
     Starting at the first ground-truth pose puts the estimate in the ground truth's world frame, so learned
-    and trivial methods can be scored without any alignment (DESIGN.md)."""
+    and trivial methods can be scored without any alignment."""
     if len(relatives) != len(timestamps) - 1:
         raise ValueError(f"{len(relatives)} relative poses for {len(timestamps)} timestamps (need N-1)")
     return Trajectory(timestamps, chain_relative_poses(first_pose_wc, relatives), dict(info or {}))

@@ -249,9 +249,9 @@ class StreamingEndoVO:
     device and dtype of the model's first parameter.
     """
 
-    def __init__(self, model: EndoVO) -> None:
-        self.model = model.eval()
-        reference = next(model.encoder.parameters())
+    def __init__(self, model: nn.Module) -> None:
+        self.model = model.eval()  # EndoVO, or a wrapper with its `step` (models/symmetric.py::TimeSymmetric)
+        reference = next(model.parameters())
         self._device, self._dtype = reference.device, reference.dtype
         self.reset()
 
