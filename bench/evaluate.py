@@ -3,12 +3,14 @@
     endovo-evaluate profile=cpu                      # all methods of conf/evaluate.yaml
     endovo-evaluate profile=smoke run_methods=[zero_motion,realEndoVO]
 
-Methods (conf/evaluate.yaml, `methods`): `learned` (a model trained by endovo-train: the newest FINISHED
-training run of its experiment and profile in MLflow, or an explicit `checkpoint`), `trivial` (zero_motion,
-constant_velocity), `slam` (live ORB-SLAM3) and `import` (a folder of trajectory files from another system).
-Every method gets one MLflow run in the study's experiment, with the layout bench/report/ reads (README; the
-metric, tag and artifact names are bench/schema.py's).
-A method whose evaluation already finished with the same inputs is skipped, so an interrupted run resumes.
+Methods (conf/evaluate.yaml, `methods`): `learned` (a model trained by endovo-train: for each training seed
+of `seeds` (default `profile.reproduce.seeds`), the newest FINISHED training run of its experiment at the
+profile with that seed; or an explicit `checkpoint`), `trivial` (zero_motion, constant_velocity), `slam`
+(live ORB-SLAM3) and `import` (a folder of trajectory files from another system).
+Every method gets one MLflow run in the study's experiment, a learned method one per seed (run name
+`<method>-seed<seed>`, tag `seed`), with the layout bench/report/ reads (README; the metric, tag and artifact
+names are bench/schema.py's). An evaluation that already finished with the same inputs (tag `eval_key`: the
+method, the training run and seed, the test data, ...) is skipped, so an interrupted run resumes.
 """
 
 from __future__ import annotations
@@ -126,31 +128,64 @@ def method_specs(cfg: DictConfig) -> dict[str, dict[str, Any]]:
 # ---------------------------------------------------------------------------------------------- methods
 
 
-def find_training_run(uri: str, experiment: str, profile: str) -> mlflow.entities.Run:
-    """The newest FINISHED training run of `experiment` at `profile` (the one `make reproduce` just trained)."""
+def find_training_run(uri: str, experiment: str, profile: str, seed: int | None = None) -> mlflow.entities.Run:
+    """The newest FINISHED training run of `experiment` at `profile` (the one `make reproduce` just trained),
+    with training seed `seed` when given: tag `seed`, or for a run logged before runs were tagged, its logged
+    config's param `seed`. None: any seed."""
     client = MlflowClient(uri)
     found = client.get_experiment_by_name(experiment)
     if found is None:
         raise ConfigError(f"no MLflow experiment {experiment!r} at {uri}: train it first (endovo-train experiment={experiment})")
-    runs = client.search_runs(
-        [found.experiment_id],
-        filter_string=f"attributes.status = 'FINISHED' and tags.{schema.TAG_PROFILE} = '{profile}'",
-        order_by=["attributes.start_time DESC"],
-        max_results=1,
-    )
-    if not runs:
+    base = f"attributes.status = 'FINISHED' and tags.{schema.TAG_PROFILE} = '{profile}'"
+    filters = [base] if seed is None else [f"{base} and tags.{schema.TAG_SEED} = '{seed}'",
+                                           f"{base} and params.{schema.PARAM_SEED} = '{seed}'"]
+    for filter_string in filters:
+        runs = client.search_runs([found.experiment_id], filter_string=filter_string,
+                                  order_by=["attributes.start_time DESC"], max_results=1)
+        if runs:
+            return runs[0]
+    if seed is None:
         raise ConfigError(f"no FINISHED {experiment!r} training run at profile {profile!r} in {uri}: train it first")
-    return runs[0]
+    raise ConfigError(f"no FINISHED {experiment!r} training run at profile {profile!r} with seed {seed} (tag "
+                      f"{schema.TAG_SEED}={seed}) in {uri}: train it first (endovo-train experiment={experiment} "
+                      f"profile={profile} seed={seed}), or evaluate fewer seeds (config key seeds)")
 
 
-def training_run_of(spec: dict[str, Any], name: str, uri: str, profile: str) -> str | None:
-    """The id of the training run a learned method is evaluated from (None with an explicit checkpoint)."""
-    if spec.get("checkpoint"):
-        return None
+def evaluation_seeds(cfg: DictConfig) -> list[int]:
+    """The training seeds a learned method is evaluated with (config key `seeds`, from profile.reproduce.seeds)."""
+    seeds = value(cfg, "seeds")
+    if isinstance(seeds, int) and not isinstance(seeds, bool):
+        seeds = [seeds]
+    if (not isinstance(seeds, list) or not seeds
+            or not all(isinstance(x, int) and not isinstance(x, bool) for x in seeds) or len(set(seeds)) != len(seeds)):
+        raise ConfigError(f"config key seeds: expected a non-empty list of distinct whole numbers, got {seeds!r}")
+    return seeds
+
+
+@dataclass(frozen=True)
+class Job:
+    """One evaluation run: a method, and for a learned method trained per seed, one seed and its training run."""
+
+    name: str
+    spec: dict[str, Any]
+    seed: int | None = None
+    training_run: str | None = None
+
+    @property
+    def run_name(self) -> str:
+        return self.name if self.seed is None else f"{self.name}-seed{self.seed}"
+
+
+def jobs_of(spec: dict[str, Any], name: str, uri: str, profile: str, seeds: list[int]) -> list[Job]:
+    """The evaluation runs of one method: a learned method with an `experiment` (no explicit `checkpoint`) once
+    per training seed, each from that seed's newest training run; every other method once, without a seed."""
+    if spec["kind"] != "learned" or spec.get("checkpoint"):
+        return [Job(name, spec)]
     experiment = spec.get("experiment")
     if not experiment:
         raise ConfigError(f"config key methods.{name}: a learned method needs `experiment` or `checkpoint`")
-    return find_training_run(uri, str(experiment), profile).info.run_id
+    return [Job(name, spec, seed, find_training_run(uri, str(experiment), profile, seed).info.run_id)
+            for seed in seeds]
 
 
 def learned_checkpoint(spec: dict[str, Any], name: str, training_run: str | None, uri: str, work_dir: Path) -> Path:
@@ -400,20 +435,30 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     test_digest = dataset_digest(test_dirs)
     ensure_experiment(study, uri)
     summary: dict[str, Any] = {"study": study, "tracking_uri": uri, "methods": {}}
-    for name, spec in method_specs(cfg).items():
-        training_run = training_run_of(spec, name, uri, profile) if spec["kind"] == "learned" else None
+    specs = method_specs(cfg)
+    needs_seeds = any(s["kind"] == "learned" and not s.get("checkpoint") for s in specs.values())
+    seeds = evaluation_seeds(cfg) if needs_seeds else []
+    # every training run is looked up before anything is evaluated: a missing seed fails here, not half-way
+    jobs = [job for name, spec in specs.items() for job in jobs_of(spec, name, uri, profile, seeds)]
+    for job in jobs:
+        name, spec, training_run = job.name, job.spec, job.training_run
         alignments = [spec["alignment"]] + [a for a in alignments_extra if a != spec["alignment"]]
-        key = evaluation_key(name, spec, {"tests": test_digest, "lengths": lengths, "alignments": alignments,
-                                          "training_run": training_run, "train": dataset_digest(train_dirs)})
+        inputs = {"tests": test_digest, "lengths": lengths, "alignments": alignments, "training_run": training_run,
+                  "train": dataset_digest(train_dirs)}
+        if job.seed is not None:  # methods without seeds keep the keys (and reuse) they had before seeds existed
+            inputs["seed"] = job.seed
+        key = evaluation_key(name, spec, inputs)
         done = None if value(cfg, "force") else finished_evaluation(uri, study, key)
         if done:
-            print(f"endovo-evaluate: {name}: already evaluated (run {done}), skipped")
-            summary["methods"][name] = {"run_id": done, "reused": True}
+            print(f"endovo-evaluate: {job.run_name}: already evaluated (run {done}), skipped")
+            summary["methods"][job.run_name] = {"run_id": done, "reused": True, "method": name, "seed": job.seed}
             continue
         tags = standard_tags(name, profile, test_digest)
         tags.update({schema.TAG_STUDY: study, schema.TAG_KIND: spec["kind"], schema.TAG_ALIGNMENT: spec["alignment"],
                      schema.TAG_RUN_TYPE: schema.RUN_TYPE_EVALUATION, schema.TAG_EVAL_KEY: key})
-        with tracked_run(uri, study, name, tags) as active:
+        if job.seed is not None:
+            tags[schema.TAG_SEED] = str(job.seed)
+        with tracked_run(uri, study, job.run_name, tags) as active:
             if spec["kind"] == "learned":
                 output = run_learned(spec, name, tests, training_run, uri, cache_dir, work_dir, progress)
             elif spec["kind"] == "trivial":
@@ -429,8 +474,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             frame, errors = score_method(name, output, tests, alignments, lengths)
             log_method(frame, output, errors, tests, spec["alignment"])
             scalars, _ = summary_metrics(frame, spec["alignment"])
-        summary["methods"][name] = {"run_id": active.info.run_id, **scalars}
-        print(f"endovo-evaluate: {name}: " + ", ".join(f"{k.split('/')[-1]} {v:.4g}" for k, v in scalars.items()))
+        summary["methods"][job.run_name] = {"run_id": active.info.run_id, "method": name, "seed": job.seed, **scalars}
+        print(f"endovo-evaluate: {job.run_name}: " + ", ".join(f"{k.split('/')[-1]} {v:.4g}"
+                                                               for k, v in scalars.items()))
     return summary
 
 

@@ -353,8 +353,8 @@ def markdown(frame: pd.DataFrame, parent: Run, study: str, uri: str) -> str:
         f"# Sweep of the loss weight beta: {sweep_id}",
         "",
         (f"Parent run `{parent.info.run_id}` ({parent.info.status}) in MLflow at `{uri}`; training overrides "
-         f"`{tags.get(schema.TAG_OVERRIDES, '')}`; profile `{tags.get(schema.TAG_PROFILE, '')}`; evaluation study `{study}` (learned "
-         f"methods: no scale alignment). RPE at {length:g} mm of path; ATE over whole sequences. val/best_loss is "
+         f"`{tags.get(schema.TAG_OVERRIDES, '')}`; profile `{tags.get(schema.TAG_PROFILE, '')}`; evaluation study "
+         f"`{study}` (learned methods: no scale alignment). RPE at {length:g} mm of path; ATE over whole sequences. val/best_loss is "
          "val_t + β·val_q, so it does not compare across betas. Rebuild: "
          f"`python -m bench.sweep_report --report-only --sweep-id {sweep_id} --tracking-uri {uri}`."),
         "",

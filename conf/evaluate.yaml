@@ -14,6 +14,8 @@ work_dir: outputs/evaluate/${study} # downloaded checkpoints, ORB-SLAM3 per-sequ
 workers: null
 progress: true
 force: false                        # re-evaluate even when a FINISHED evaluation with the same inputs exists
+seeds: ${profile.reproduce.seeds}   # training seeds: a learned method (experiment, no checkpoint) is evaluated once
+                                    # per seed, from that seed's newest training run (run <method>-seed<seed>, tag seed)
 
 test_data: [ex_vivo/test]           # the ex-vivo test organs, all four cameras and three trajectory classes
 baseline_train_data: [phantom/train, ex_vivo/train]  # constant_velocity's mean motion, ORB vocabulary frames

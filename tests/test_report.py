@@ -141,10 +141,16 @@ def scored_frame(method: str, alignments: list[str], gts: dict[str, Trajectory],
 def log_evaluation(uri: str, study: str, method: str, kind: str, alignment: str, seed: int, *,
                    training_run_id: str | None = None, fail: bool = False, with_csv: bool = True,
                    ate_offset_mm: float = 0.0, also_align: tuple[str, ...] = (),
-                   failed: tuple[str, ...] = ()) -> str:
-    """One evaluation run with the layout endovo-evaluate writes (bench/evaluate.py); returns its id."""
+                   failed: tuple[str, ...] = (), training_seed: int | None = None, jitter_m: float = 0.0) -> str:
+    """One evaluation run with the layout endovo-evaluate writes (bench/evaluate.py); returns its id. `seed`
+    draws the synthetic estimate; `training_seed` makes it the evaluation of one training seed (tag `seed`);
+    `jitter_m` adds position noise (a straight baseline then has a Umeyama alignment)."""
     gts = {name: ground_truth(cls, i) for i, (name, cls, _) in enumerate(SEQUENCES)}
     ests = estimates(method, gts, seed)
+    if jitter_m:
+        rng = np.random.default_rng(seed)
+        for est in ests.values():
+            est.poses_wc[:, :3, 3] += rng.normal(0.0, jitter_m, (len(est), 3))
     frame = scored_frame(method, [alignment, *[a for a in also_align if a != alignment]], gts, ests, failed)
     primary = frame[frame["alignment"] == alignment]
     tags = {"study": study, "method": method, "kind": kind, "alignment": alignment, "profile": "smoke",
@@ -152,10 +158,13 @@ def log_evaluation(uri: str, study: str, method: str, kind: str, alignment: str,
             "run_type": "evaluation"}
     if training_run_id:
         tags["training_run_id"] = training_run_id
+    if training_seed is not None:
+        tags["seed"] = str(training_seed)
+    run_name = method if training_seed is None else f"{method}-seed{training_seed}"
     scalars = primary[primary["length_mm"].isna()].groupby("metric")["value"].mean()
     ate = frame[frame["metric"] == "ate_rmse"].groupby("alignment")["value"].mean()
     try:
-        with tracked_run(uri, study, method, tags) as active:
+        with tracked_run(uri, study, run_name, tags) as active:
             mlflow.log_metrics({"eval/ate_rmse_mm": scalars["ate_rmse"] + ate_offset_mm,
                                 "eval/coverage": scalars["coverage"],
                                 "eval/time_per_frame_ms": scalars["time_per_frame"] * 1000.0,
@@ -183,12 +192,14 @@ def log_evaluation(uri: str, study: str, method: str, kind: str, alignment: str,
     return active.info.run_id
 
 
-def log_training(uri: str) -> str:
-    """A training run in its own experiment with per-epoch losses (step = epoch)."""
-    with tracked_run(uri, "real_endovo", "realEndoVO-abc", {"method": "realEndoVO"}) as active:
+def log_training(uri: str, seed: int | None = None) -> str:
+    """A training run in its own experiment with per-epoch losses (step = epoch); tag `seed` when given."""
+    tags = {"method": "realEndoVO", **({"seed": str(seed)} if seed is not None else {})}
+    scale = 1.0 + 0.2 * (seed or 0)
+    with tracked_run(uri, "real_endovo", "realEndoVO-abc", tags) as active:
         for epoch in range(1, EPOCHS + 1):
-            mlflow.log_metrics({"train/loss": 10.0 / epoch, "val/loss": 12.0 / epoch + 0.5, "val/loss_t": 9.0 / epoch,
-                                "val/loss_q": 0.1 / epoch}, step=epoch)
+            mlflow.log_metrics({"train/loss": scale * 10.0 / epoch, "val/loss": scale * 12.0 / epoch + 0.5,
+                                "val/loss_t": 9.0 / epoch, "val/loss_q": 0.1 / epoch}, step=epoch)
     return active.info.run_id
 
 
@@ -311,10 +322,11 @@ def test_the_latest_finished_run_of_each_method_is_used(store: Store, report: Re
 
 def test_metrics_csv_has_the_stable_columns_sorted_rows_of_every_method(store: Store, report: ReportResult) -> None:
     frame = read_metrics_csv(report.metrics_csv)
-    assert list(frame.columns) == list(FRAME_COLUMNS)
+    assert list(frame.columns) == ["method", "seed", *FRAME_COLUMNS[1:]]
+    assert set(frame["seed"]) == {""}, "no run of this study has a training seed"
     assert set(frame["method"]) == set(store.runs)
     assert set(frame["sequence"]) == {name for name, _, _ in SEQUENCES}
-    keys = list(zip(frame["method"], frame["sequence"], frame["alignment"], frame["metric"],
+    keys = list(zip(frame["method"], frame["seed"], frame["sequence"], frame["alignment"], frame["metric"],
                     frame["length_mm"].fillna(-1.0)))
     assert keys == sorted(keys)
     assert set(frame.loc[frame["method"] == "realEndoVO", "alignment"]) == {"none", "se3", "sim3"}

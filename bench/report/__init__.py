@@ -5,21 +5,22 @@
     python -m bench.report study=reproduce-cpu
 
 A report is never assembled from numbers held in memory (DESIGN.md): it reads the study's FINISHED evaluation
-runs (tags `study`, `run_type=evaluation`; the latest run per `method`), their `metrics.csv`,
+runs (tags `study`, `run_type=evaluation`; the latest run per `method` and training `seed`: a learned method
+trained per seed has a row per seed and the mean ± sample sd over its seeds), their `metrics.csv`,
 `trajectories/<sequence>.txt` and `ground_truth/<sequence>.txt` artifacts and, for learned methods, the
 per-epoch losses of the training run named by the `training_run_id` tag (names: bench/schema.py). So it can
 be re-made at any time without retraining or re-evaluating.
 
 It writes `out_dir` atomically (bench/atomic.py: built in a temporary folder beside it, then swapped in):
-`report.md`, `metrics.csv` (all runs' tidy rows, `endovo.evaluate.FRAME_COLUMNS`, sorted), `loss_curves.csv`
-and seaborn PNG figures (`error_vs_length.png`, `error_vs_length_trad.png`, `error_vs_length_by_class.png`,
-`trajectories.png`, `trajectories_trad.png`, `loss_curves.png`), then logs the same files to a run named
-`report` (tags `run_type=report`, `study`) in the study's experiment.
+`report.md`, `metrics.csv` (all runs' tidy rows, `endovo.evaluate.FRAME_COLUMNS` with the run's `seed` after
+`method`, sorted), `loss_curves.csv` and seaborn PNG figures (`error_vs_length.png`, `error_vs_length_trad.png`,
+`error_vs_length_by_class.png`, `trajectories.png`, `trajectories_trad.png`, `loss_curves.png`), then logs the
+same files to a run named `report` (tags `run_type=report`, `study`) in the study's experiment.
 
 Modules, one job each:
-    core       ReportError, MethodRun, method order, number formatting (pure)
-    tables     the tables from the tidy metrics rows (pandas)
-    stats      the comparison with the trivial baselines: mean and sign test (pandas, scipy)
+    core       ReportError, MethodRun, which runs count (per method and seed), their order, number formatting
+    tables     the tables from the tidy metrics rows, and the mean ± sd over seeds (pandas)
+    stats      the comparison with the trivial baselines: mean and sign test, per seed (pandas, scipy)
     checks     notes on failed sequences, missing lengths, logged metrics that disagree (pure)
     mlflow_io  runs, artifacts and curves read from MLflow; the `report` run logged to it
     figures    seaborn/matplotlib figures

@@ -50,5 +50,5 @@ def main(cfg: DictConfig) -> None:
         sys.exit(2)
     print(json.dumps({"report": str(result.report_md), "metrics": str(result.metrics_csv),
                       "figures": sorted(str(p) for p in result.figures.values()),
-                      "methods": [r.method for r in result.runs], "report_run_id": result.report_run_id,
+                      "methods": [r.label for r in result.runs], "report_run_id": result.report_run_id,
                       "notes": result.notes}, indent=2))

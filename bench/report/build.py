@@ -18,23 +18,28 @@ from mlflow.tracking import MlflowClient  # noqa: E402
 from bench.atomic import write_atomically  # noqa: E402
 from bench.environment import describe_machine  # noqa: E402
 from bench.report.checks import consistency_notes, failure_notes, missing_rpe_notes  # noqa: E402
-from bench.report.core import MethodRun, ReportError  # noqa: E402
+from bench.report.core import MethodRun, ReportError, representatives  # noqa: E402
 from bench.report.figures import figure_drawer  # noqa: E402
 from bench.report.markdown import ReportContent, render_markdown  # noqa: E402
-from bench.report.stats import comparison_lines  # noqa: E402
+from bench.report.stats import comparison_blocks  # noqa: E402
 from bench.report.tables import (  # noqa: E402
     ate_by_alignment,
     class_table,
+    metric_columns,
     primary_rows,
     sample_sequences,
+    seed_statistics,
     select_lengths,
     summary_table,
+    with_labels,
 )
 
 
 @dataclass
 class ReportResult:
-    """What a build wrote and from which runs; `summary` holds the main table's numbers (one row per method)."""
+    """What a build wrote and from which runs; `summary` holds the main table's numbers (one row per method, or
+    per seed of a method evaluated per training seed: `method` is then its label, e.g. `realEndoVO (seed 1)`,
+    with `base_method` and `seed`), `seed_summary` the mean and sample sd over seeds (tables.seed_statistics)."""
 
     out_dir: Path
     report_md: Path
@@ -45,6 +50,7 @@ class ReportResult:
     lengths_mm: list[float]
     notes: list[str] = field(default_factory=list)
     report_run_id: str | None = None
+    seed_summary: pd.DataFrame = field(default_factory=pd.DataFrame)
 
 
 def _write_files(built: Path, frame: pd.DataFrame, history: pd.DataFrame, draw: Callable[[Path], list[str]],
@@ -66,28 +72,32 @@ def build_report(tracking_uri: str, study: str, out_dir: Path, *, experiment: st
         raise ReportError(f"tracking store {tracking_uri}: {exc.message}") from None
     runs = mlflow_io.find_evaluation_runs(client, tracking_uri, study, experiment)
     with tempfile.TemporaryDirectory(prefix="endovo-report-") as downloads:
-        frame = mlflow_io.load_frame(client, runs, Path(downloads))
-        primary = primary_rows(frame, runs)
+        frame = mlflow_io.load_frame(client, runs, Path(downloads))  # what metrics.csv holds: method, seed, ...
+        labelled = with_labels(frame)  # each seed of a method its own entry
+        primary = primary_rows(labelled, runs)
         lengths = select_lengths(primary, lengths_mm)
         summary = summary_table(primary, runs, lengths)
-        ate = ate_by_alignment(frame, runs)
+        ate = ate_by_alignment(labelled, runs)
         sequences = sample_sequences(primary, sample_count)
-        tracks, track_notes = mlflow_io.load_samples(client, runs, sequences, Path(downloads))
+        tracks, track_notes = mlflow_io.load_samples(client, representatives(runs), sequences, Path(downloads))
         history, loss_notes = mlflow_io.training_histories(client, runs)
         errors = mlflow_io.all_sequence_errors(client, runs, Path(downloads))
         curves = mlflow_io.logged_curves(client, runs)
     notes = (failure_notes(runs, summary, errors) + consistency_notes(runs, summary, lengths, ate, curves)
              + missing_rpe_notes(primary, runs, lengths) + track_notes)
+    seed_summary = seed_statistics(summary.set_index("method"), runs, metric_columns(lengths))
     content = ReportContent(study=study, experiment=experiment, uri=tracking_uri, runs=runs, lengths=lengths,
                             reference_mm=reference_length_mm, summary=summary, ate=ate,
                             classes=class_table(primary, runs, lengths),
-                            comparison=comparison_lines(summary, lengths, reference_length_mm, primary),
-                            loss_notes=loss_notes, notes=notes, figures=[], machine=describe_machine())
+                            comparison=comparison_blocks(summary, lengths, reference_length_mm, primary, labelled,
+                                                         ate),
+                            loss_notes=loss_notes, notes=notes, figures=[], machine=describe_machine(),
+                            seed_summary=seed_summary, seed_ate=seed_statistics(ate, runs, list(ate.columns)))
     draw = figure_drawer(primary, runs, lengths, tracks, sequences, history, dpi)
     write_atomically(out_dir, lambda built: _write_files(built, frame, history, draw, content))
     result = ReportResult(out_dir=out_dir, report_md=out_dir / "report.md", metrics_csv=out_dir / "metrics.csv",
                           figures={name: out_dir / name for name in content.figures}, runs=runs, summary=summary,
-                          lengths_mm=lengths, notes=loss_notes + notes)
+                          lengths_mm=lengths, notes=loss_notes + notes, seed_summary=seed_summary)
     if log_to_mlflow:
         try:
             result.report_run_id = mlflow_io.log_report(tracking_uri, experiment, study, out_dir, runs, lengths)

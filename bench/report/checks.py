@@ -27,13 +27,13 @@ def failure_notes(runs: Sequence[MethodRun], summary: pd.DataFrame,
     notes = []
     failed = summary.set_index("method")
     for run in runs:
-        count, total = int(failed.loc[run.method, "failed"]), int(failed.loc[run.method, "sequences"])
+        count, total = int(failed.loc[run.label, "failed"]), int(failed.loc[run.label, "sequences"])
         if count:
-            notes.append(f"{run.method}: {count} of {total} test sequences have no usable estimate (coverage 0): "
+            notes.append(f"{run.label}: {count} of {total} test sequences have no usable estimate (coverage 0): "
                          "they count as 0 in the coverage and are absent from the ATE and RPE means")
         for sequence, message in sorted(errors.get(run.run_id, {}).items()):
             text = message if len(message) <= 300 else message[:297] + "..."
-            notes.append(f"{run.method} on {sequence}: {text}")
+            notes.append(f"{run.label} on {sequence}: {text}")
     return notes
 
 
@@ -41,7 +41,7 @@ def missing_rpe_notes(frame: pd.DataFrame, runs: Sequence[MethodRun], lengths: S
     """Which methods lack RPE values at a length for some sequences (path too short, no pair): never hidden."""
     curves = error_vs_length(at_lengths(frame, lengths))
     gaps = curves[(curves["metric"] == "rpe_t_rmse") & (curves["missing"] > 0)]
-    order = [r.method for r in runs]
+    order = [r.label for r in runs]
     rows = sorted(gaps.itertuples(), key=lambda r: (order.index(r.method) if r.method in order else len(order),
                                                     r.length_mm))
     return [f"{r.method}: RPE at {r.length_mm:g} mm missing for {r.missing} of {r.missing + r.sequences} "
@@ -61,18 +61,18 @@ def consistency_notes(runs: Sequence[MethodRun], summary: pd.DataFrame, lengths:
     notes: list[str] = []
     rows = summary.set_index("method")
     for run in runs:
-        row = rows.loc[run.method]
+        row = rows.loc[run.label]
         for column, key in LOGGED_SCALARS.items():
             if key not in run.metrics:
-                notes.append(f"{run.method}: run {run.run_id} logged no {key}")
+                notes.append(f"{run.label}: run {run.run_id} logged no {key}")
             elif not _close(run.metrics[key], float(row[column])):
-                notes.append(f"{run.method}: logged {key} = {run.metrics[key]:.6g} differs from the mean of "
+                notes.append(f"{run.label}: logged {key} = {run.metrics[key]:.6g} differs from the mean of "
                              f"its metrics.csv, {float(row[column]):.6g} (the tables use metrics.csv)")
         notes += _curve_consistency(run, row, lengths, curves.get(run.run_id, {}))
-        for alignment, mean in (ate.loc[run.method].items() if ate is not None else ()):
+        for alignment, mean in (ate.loc[run.label].items() if ate is not None else ()):
             key = schema.eval_ate_under(alignment)
             if key in run.metrics and not _close(run.metrics[key], float(mean)):
-                notes.append(f"{run.method}: logged {key} = {run.metrics[key]:.6g} differs from the mean of its "
+                notes.append(f"{run.label}: logged {key} = {run.metrics[key]:.6g} differs from the mean of its "
                              f"metrics.csv, {float(mean):.6g}")
     return notes
 
@@ -84,12 +84,12 @@ def _curve_consistency(run: MethodRun, row: pd.Series, lengths: Sequence[float],
     for metric, (key, _) in LOGGED_CURVES.items():
         logged = curves.get(key, {})
         if not logged:
-            notes.append(f"{run.method}: run {run.run_id} logged no {key} curve")
+            notes.append(f"{run.label}: run {run.run_id} logged no {key} curve")
             continue
         for length in lengths:
             if float(length).is_integer() and int(length) in logged:
                 expected = float(row[curve_column(metric, length)])
                 if not _close(logged[int(length)], expected):
-                    notes.append(f"{run.method}: logged {key} at {length:g} mm = {logged[int(length)]:.6g} "
+                    notes.append(f"{run.label}: logged {key} at {length:g} mm = {logged[int(length)]:.6g} "
                                  f"differs from its metrics.csv mean {expected:.6g}")
     return notes

@@ -44,6 +44,16 @@ class MethodRun:
         """The MLflow training run of a learned method (tag `training_run_id`), if it names one."""
         return self.tags.get(schema.TAG_TRAINING_RUN_ID) or None
 
+    @property
+    def seed(self) -> str | None:
+        """The training seed of a learned method evaluated once per seed (tag `seed`); None for the others."""
+        return self.tags.get(schema.TAG_SEED) or None
+
+    @property
+    def label(self) -> str:
+        """How the tables name this run: the method, with its seed when it has one (`realEndoVO (seed 1)`)."""
+        return entry_label(self.method, self.seed)
+
 
 @dataclass(frozen=True)
 class SampleTrack:
@@ -55,6 +65,21 @@ class SampleTrack:
     ground_truth_mm: np.ndarray
 
 
+def entry_label(method: str, seed: str | None) -> str:
+    """A method's name in the tables, with its training seed when it has one."""
+    return f"{method} (seed {seed})" if seed else method
+
+
+def seed_rank(seed: str | None) -> tuple[int, float, str]:
+    """Seeds in numeric order (`2` before `10`), runs without a seed first."""
+    if not seed:
+        return (0, 0.0, "")
+    try:
+        return (1, float(int(seed)), seed)
+    except ValueError:
+        return (2, 0.0, seed)
+
+
 def method_sort_key(method: str, kind: str) -> tuple[int, int, str]:
     """Learned, then SLAM, then trivial methods; the paper's order inside each, others by name."""
     kind_rank = KIND_ORDER.index(kind) if kind in KIND_ORDER else len(KIND_ORDER)
@@ -62,18 +87,56 @@ def method_sort_key(method: str, kind: str) -> tuple[int, int, str]:
     return kind_rank, method_rank, method
 
 
-def latest_per_method(runs: Iterable[MethodRun]) -> list[MethodRun]:
-    """The newest run of each method (a re-evaluation supersedes the earlier one), in report order."""
-    latest: dict[str, MethodRun] = {}
+def run_sort_key(run: MethodRun) -> tuple[tuple[int, int, str], tuple[int, float, str]]:
+    """Report order of runs: by method (method_sort_key), then by seed."""
+    return method_sort_key(run.method, run.kind), seed_rank(run.seed)
+
+
+def latest_runs(runs: Iterable[MethodRun]) -> list[MethodRun]:
+    """The runs a report uses, in report order: per method, the newest run of each training seed (a
+    re-evaluation supersedes the earlier one). A method's newest run decides whether it is reported per seed:
+    when that run has no seed tag (an explicit checkpoint, or evaluated before seeds were tagged), it alone is
+    used, and when it has one, the newest run of each seed and none without a seed."""
+    by_method: dict[str, list[MethodRun]] = {}
     for run in runs:
-        if run.method not in latest or run.start_time_ms > latest[run.method].start_time_ms:
-            latest[run.method] = run
-    return sorted(latest.values(), key=lambda r: method_sort_key(r.method, r.kind))
+        by_method.setdefault(run.method, []).append(run)
+    chosen: list[MethodRun] = []
+    for method_runs in by_method.values():
+        newest = max(method_runs, key=lambda r: r.start_time_ms)
+        if newest.seed is None:
+            chosen.append(newest)
+            continue
+        per_seed: dict[str, MethodRun] = {}
+        for run in method_runs:
+            if run.seed is not None and (run.seed not in per_seed
+                                         or run.start_time_ms > per_seed[run.seed].start_time_ms):
+                per_seed[run.seed] = run
+        chosen += per_seed.values()
+    return sorted(chosen, key=run_sort_key)
+
+
+def seed_groups(runs: Iterable[MethodRun]) -> dict[str, list[MethodRun]]:
+    """Each method's runs in report order (one per seed, or the single run of a method without seeds)."""
+    groups: dict[str, list[MethodRun]] = {}
+    for run in sorted(runs, key=run_sort_key):
+        groups.setdefault(run.method, []).append(run)
+    return groups
+
+
+def multi_seed(runs: Iterable[MethodRun]) -> dict[str, list[MethodRun]]:
+    """The methods evaluated with two or more training seeds, and their per-seed runs."""
+    return {m: group for m, group in seed_groups(runs).items() if len(group) > 1 and all(r.seed for r in group)}
+
+
+def representatives(runs: Iterable[MethodRun]) -> list[MethodRun]:
+    """One run per method, in report order: its smallest seed's (what the trajectory figures draw)."""
+    return [group[0] for group in seed_groups(runs).values()]
 
 
 def describe(run: MethodRun) -> str:
     """How errors and notes name a run."""
-    return f"evaluation run {run.run_id} (method {run.method!r})"
+    seed = f", seed {run.seed}" if run.seed else ""
+    return f"evaluation run {run.run_id} (method {run.method!r}{seed})"
 
 
 def finite(x: Any) -> bool:

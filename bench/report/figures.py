@@ -1,5 +1,8 @@
 """The report's seaborn/matplotlib figures (headless, Agg): error against trajectory length (all methods, the
-traditional ones, per trajectory class), sample trajectories (top view) and the training loss curves."""
+traditional ones, per trajectory class), sample trajectories (top view) and the training loss curves.
+
+One line per method: a method evaluated with several training seeds is drawn as the mean over its seeds with
+a band of ± one standard deviation (seaborn's errorbar="sd"), its sample trajectories as its smallest seed's."""
 
 from __future__ import annotations
 
@@ -10,7 +13,15 @@ from typing import Any
 
 import pandas as pd
 
-from bench.report.core import PLOTTED_LOSSES, REFERENCE_METHOD, MethodRun, SampleTrack, class_rank
+from bench.report.core import (
+    PLOTTED_LOSSES,
+    REFERENCE_METHOD,
+    MethodRun,
+    SampleTrack,
+    class_rank,
+    representatives,
+    seed_groups,
+)
 from bench.report.tables import at_lengths
 from endovo.evaluate import error_vs_length
 
@@ -60,23 +71,24 @@ def _shared_legend(fig: Any, axes: Iterable[Any]) -> None:
 
 
 def _curve_panel(ax: Any, rows: pd.DataFrame, runs: Sequence[MethodRun], colours: dict[str, Any], ylabel: str,
-                 title: str) -> None:
-    """One panel of RMSE against length; the line style says the kind, so coinciding baselines stay visible."""
+                 title: str, labels: dict[str, str] | None = None) -> None:
+    """One panel of RMSE against length; the line style says the kind, so coinciding baselines stay visible.
+    Several rows per (method, length), one per seed: seaborn draws their mean and a ± sd band."""
     import seaborn as sns
 
-    labels = _labels(runs)
+    labels = labels or _labels(runs)
     present = [r for r in runs if r.method in set(rows["method"])]
     data = rows.assign(label=rows["method"].map(labels))
     styles = {labels[r.method]: KIND_STYLES.get(r.kind, ("", "o")) for r in present}
     sns.lineplot(data=data, x="length_mm", y="value", hue="label", style="label",
                  hue_order=[labels[r.method] for r in present], style_order=[labels[r.method] for r in present],
                  dashes={k: v[0] for k, v in styles.items()}, markers={k: v[1] for k, v in styles.items()},
-                 palette={labels[r.method]: colours[r.method] for r in present}, ax=ax)
+                 palette={labels[r.method]: colours[r.method] for r in present}, errorbar="sd", ax=ax)
     ax.set(xlabel="trajectory length (mm)", ylabel=ylabel, title=title)
 
 
 def plot_error_vs_length(curves: pd.DataFrame, runs: Sequence[MethodRun], colours: dict[str, Any], path: Path,
-                         dpi: int, title: str) -> None:
+                         dpi: int, title: str, labels: dict[str, str] | None = None) -> None:
     """The paper's fig:error_vs_length: translation and rotation RMSE against trajectory length."""
     import seaborn as sns
 
@@ -86,16 +98,16 @@ def plot_error_vs_length(curves: pd.DataFrame, runs: Sequence[MethodRun], colour
     with sns.axes_style("whitegrid"):
         fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), layout="constrained")
         _curve_panel(axes[0], rows[rows["metric"] == "rpe_t_rmse"], runs, colours, "translation RMSE (mm)",
-                     "translation")
+                     "translation", labels)
         _curve_panel(axes[1], rows[rows["metric"] == "rpe_r_rmse"], runs, colours, "rotation RMSE (deg)",
-                     "rotation")
+                     "rotation", labels)
         fig.suptitle(title)
         _shared_legend(fig, axes)
         _save(fig, path, dpi)
 
 
 def plot_error_vs_length_by_class(curves: pd.DataFrame, runs: Sequence[MethodRun], colours: dict[str, Any],
-                                  path: Path, dpi: int) -> bool:
+                                  path: Path, dpi: int, labels: dict[str, str] | None = None) -> bool:
     """Translation (top) and rotation (bottom) RMSE against length, one column per trajectory class."""
     import seaborn as sns
 
@@ -110,9 +122,9 @@ def plot_error_vs_length_by_class(curves: pd.DataFrame, runs: Sequence[MethodRun
         for j, name in enumerate(classes):
             rows = classed[classed["trajectory_class"] == name]
             _curve_panel(axes[0, j], rows[rows["metric"] == "rpe_t_rmse"], runs, colours, "translation RMSE (mm)",
-                         f"{name}: translation")
+                         f"{name}: translation", labels)
             _curve_panel(axes[1, j], rows[rows["metric"] == "rpe_r_rmse"], runs, colours, "rotation RMSE (deg)",
-                         f"{name}: rotation")
+                         f"{name}: rotation", labels)
             axes[0, j].set_xlabel("")
         _shared_legend(fig, axes.ravel())
         _save(fig, path, dpi)
@@ -120,7 +132,8 @@ def plot_error_vs_length_by_class(curves: pd.DataFrame, runs: Sequence[MethodRun
 
 
 def plot_trajectories(tracks: Sequence[SampleTrack], runs: Sequence[MethodRun], sequences: Sequence[str],
-                      classes: dict[str, str], colours: dict[str, Any], path: Path, dpi: int, title: str) -> bool:
+                      classes: dict[str, str], colours: dict[str, Any], path: Path, dpi: int, title: str,
+                      labels: dict[str, str] | None = None) -> bool:
     """Sample trajectories with their ground truth, top view (x-z plane of the world frame) in mm."""
     import seaborn as sns
 
@@ -129,7 +142,7 @@ def plot_trajectories(tracks: Sequence[SampleTrack], runs: Sequence[MethodRun], 
     tracks = [t for t in tracks if t.method in methods]
     if not tracks:
         return False
-    labels = _labels(runs)
+    labels = labels or _labels(runs)
     cols = min(2, len(sequences))
     rows = math.ceil(len(sequences) / cols)
     with sns.axes_style("whitegrid"):
@@ -153,8 +166,10 @@ def plot_trajectories(tracks: Sequence[SampleTrack], runs: Sequence[MethodRun], 
     return True
 
 
-def plot_loss_curves(history: pd.DataFrame, runs: Sequence[MethodRun], path: Path, dpi: int) -> bool:
-    """Training and validation loss per epoch of each learned method (the paper's fig:loss_goodfit)."""
+def plot_loss_curves(history: pd.DataFrame, runs: Sequence[MethodRun], path: Path, dpi: int,
+                     titles: dict[str, str] | None = None) -> bool:
+    """Training and validation loss per epoch of each learned method (the paper's fig:loss_goodfit); several
+    training runs of a method (its seeds): their mean, band ± sd."""
     import seaborn as sns
 
     plt = _pyplot()
@@ -168,10 +183,10 @@ def plot_loss_curves(history: pd.DataFrame, runs: Sequence[MethodRun], path: Pat
         for ax, method in zip(axes[0], methods):
             rows = shown[shown["method"] == method].assign(split=lambda d: d["metric"].map(PLOTTED_LOSSES))
             sns.lineplot(data=rows, x="epoch", y="value", hue="split", hue_order=list(PLOTTED_LOSSES.values()),
-                         marker="o", ax=ax)
+                         marker="o", errorbar="sd", ax=ax)
             if (rows["value"] > 0).all():
                 ax.set_yscale("log")
-            ax.set(xlabel="epoch", ylabel="loss", title=method)
+            ax.set(xlabel="epoch", ylabel="loss", title=(titles or {}).get(method, method))
         _shared_legend(fig, axes[0])
         _save(fig, path, dpi)
     return True
@@ -187,33 +202,59 @@ def traditional_runs(runs: Sequence[MethodRun]) -> list[MethodRun]:
     return ([reference] if reference else []) + others
 
 
+def _legend_names(runs: Sequence[MethodRun]) -> tuple[dict[str, str], dict[str, str]]:
+    """Legend labels per method of the curves (mean over how many seeds) and of the trajectories (which seed)."""
+    curves, tracks = {}, {}
+    for method, group in seed_groups(runs).items():
+        first = group[0]
+        if first.seed is None:
+            curves[method] = tracks[method] = f"{method} ({first.alignment})"
+            continue
+        tracks[method] = f"{method} ({first.alignment}, seed {first.seed})"
+        curves[method] = (f"{method} ({first.alignment}, mean of {len(group)} seeds)" if len(group) > 1
+                          else tracks[method])
+    return curves, tracks
+
+
+def _by_method(curves: pd.DataFrame, runs: Sequence[MethodRun]) -> pd.DataFrame:
+    """Curves of the runs' labels (one per seed) under their method's name, for seaborn to average."""
+    method_of = {run.label: run.method for run in runs}
+    return curves.assign(method=curves["method"].map(lambda label: method_of.get(label, label)))
+
+
 def figure_drawer(primary: pd.DataFrame, runs: list[MethodRun], lengths: list[float], tracks: list[SampleTrack],
                   sequences: list[str], history: pd.DataFrame, dpi: int) -> Callable[[Path], list[str]]:
-    """A function drawing every figure that has data into a folder and returning the file names."""
-    colours = palette(runs)
+    """A function drawing every figure that has data into a folder and returning the file names. `primary`:
+    the rows under each run's own alignment, `method` = run label; `tracks`: of the representatives (one run
+    per method, the smallest seed); `history`: the training losses, `method` = the method."""
+    methods = representatives(runs)
+    colours = palette(methods)
+    curve_names, track_names = _legend_names(runs)
     selected = at_lengths(primary, lengths)
-    overall = error_vs_length(selected)
-    by_class = error_vs_length(selected[selected["trajectory_class"].notna()], per_class=True)
+    overall = _by_method(error_vs_length(selected), runs)
+    by_class = _by_method(error_vs_length(selected[selected["trajectory_class"].notna()], per_class=True), runs)
     classes = primary.drop_duplicates("sequence").set_index("sequence")["trajectory_class"].dropna().to_dict()
-    learned = [r for r in runs if r.kind == "learned"]
-    trad = traditional_runs(runs)
+    learned = [r for r in methods if r.kind == "learned"]
+    trad = traditional_runs(methods)
+    loss_titles = {m: f"{m} ({len(g)} seeds)" for m, g in seed_groups(runs).items() if len(g) > 1}
 
     def draw(folder: Path) -> list[str]:
         written = ["error_vs_length.png"]
-        plot_error_vs_length(overall, runs, colours, folder / "error_vs_length.png", dpi,
-                             "RMSE against trajectory length, all methods")
+        plot_error_vs_length(overall, methods, colours, folder / "error_vs_length.png", dpi,
+                             "RMSE against trajectory length, all methods", curve_names)
         if trad:
             plot_error_vs_length(overall, trad, colours, folder / "error_vs_length_trad.png", dpi,
-                                 "RMSE against trajectory length, traditional and trivial methods")
+                                 "RMSE against trajectory length, traditional and trivial methods", curve_names)
             written.append("error_vs_length_trad.png")
-        if plot_error_vs_length_by_class(by_class, runs, colours, folder / "error_vs_length_by_class.png", dpi):
+        if plot_error_vs_length_by_class(by_class, methods, colours, folder / "error_vs_length_by_class.png", dpi,
+                                         curve_names):
             written.append("error_vs_length_by_class.png")
         for name, group, title in (("trajectories.png", learned, "learned methods"),
                                    ("trajectories_trad.png", trad, "traditional and trivial methods")):
             if group and plot_trajectories(tracks, group, sequences, classes, colours, folder / name, dpi,
-                                           f"Sample test trajectories, {title} (top view)"):
+                                           f"Sample test trajectories, {title} (top view)", track_names):
                 written.append(name)
-        if plot_loss_curves(history, runs, folder / "loss_curves.png", dpi):
+        if plot_loss_curves(history, methods, folder / "loss_curves.png", dpi, loss_titles):
             written.append("loss_curves.png")
         return written
 

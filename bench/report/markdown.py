@@ -11,9 +11,9 @@ from typing import Any
 import pandas as pd
 
 from bench import schema
-from bench.report.core import MISSING, MethodRun, format_value
+from bench.report.core import MISSING, MethodRun, finite, format_value, multi_seed, seed_groups
 from bench.report.stats import SIGNIFICANCE
-from bench.report.tables import curve_column
+from bench.report.tables import curve_column, metric_columns
 
 COMPARISON_HEADING = "Learned models (and SLAM) against the trivial baselines"
 
@@ -34,24 +34,92 @@ def _metric_cells(row: pd.Series, lengths: Sequence[float]) -> list[str]:
             + [format_value(row.get(curve_column("rpe_r_rmse", mm))) for mm in lengths])
 
 
-def summary_markdown(summary: pd.DataFrame, lengths: Sequence[float]) -> list[str]:
-    """The table of methods against metrics."""
+def mean_sd(mean: Any, sd: Any, digits: int = 2) -> str:
+    """`mean ± sd` over seeds; the mean alone when there is no spread to give (one seed with a value)."""
+    if not finite(mean):
+        return MISSING
+    return f"{float(mean):.{digits}f} ± {float(sd):.{digits}f}" if finite(sd) else format_value(mean, digits)
+
+
+def seed_row_label(method: str, seeds: int) -> str:
+    """The first cell of a row of means over seeds."""
+    return f"{method} (mean ± sd, {seeds} seeds)"
+
+
+def _per_seed_counts(values: pd.Series) -> str:
+    """A count per seed: the common value, else each seed's, in seed order (`12/12/11`)."""
+    counts = [str(int(v)) for v in values]
+    return counts[0] if len(set(counts)) == 1 else "/".join(counts)
+
+
+def summary_markdown(summary: pd.DataFrame, lengths: Sequence[float], seeds: pd.DataFrame | None = None) -> list[str]:
+    """The table of methods against metrics; with `seeds` (tables.seed_statistics of the summary), a row of means
+    ± sample sd over seeds before the per-seed rows of each method evaluated with several seeds."""
     header = ["Method", "Kind", "Alignment"] + _metric_header(lengths) + ["Coverage", "Time/frame (ms)",
                                                                          "Sequences", "Failed"]
-    rows = [[row["method"], row["kind"], row["alignment"]] + _metric_cells(row, lengths)
-            + [format_value(row.get("coverage"), 3), format_value(row.get("time_per_frame_ms")),
-               str(int(row["sequences"])), str(int(row["failed"]))] for _, row in summary.iterrows()]
+    stats = {} if seeds is None or seeds.empty else {str(r["method"]): r for _, r in seeds.iterrows()}
+    rows = []
+    for _, row in summary.iterrows():
+        base = str(row.get("base_method") or row["method"])
+        if base in stats:
+            stat, per_seed = stats.pop(base), summary[summary["base_method"] == base]
+            rows.append([seed_row_label(base, int(stat["seeds"])), str(stat["kind"]), str(stat["alignment"])]
+                        + [mean_sd(stat[c], stat[f"{c}_sd"], 3 if c == "coverage" else 2)
+                           for c in metric_columns(lengths)]
+                        + [_per_seed_counts(per_seed["sequences"]), _per_seed_counts(per_seed["failed"])])
+        rows.append([row["method"], row["kind"], row["alignment"]] + _metric_cells(row, lengths)
+                    + [format_value(row.get("coverage"), 3), format_value(row.get("time_per_frame_ms")),
+                       str(int(row["sequences"])), str(int(row["failed"]))])
     return markdown_table(header, rows)
 
 
-def ate_markdown(ate: pd.DataFrame) -> list[str]:
-    """ATE under every alignment that was computed; absent when each method has only its own."""
+def ate_markdown(ate: pd.DataFrame, seeds: pd.DataFrame | None = None, runs: Sequence[MethodRun] = ()) -> list[str]:
+    """ATE under every alignment that was computed; absent when each method has only its own. With `seeds`
+    (tables.seed_statistics of `ate`) and the runs, a row of means ± sd before each multi-seed method's rows."""
     if ate.shape[1] <= 1:
         return []
     header = ["Method"] + [f"ATE RMSE, {a} (mm)" for a in ate.columns]
-    rows = [[method] + [format_value(v) for v in row.tolist()] for method, row in ate.iterrows()]
+    stats = {} if seeds is None or seeds.empty else {str(r["method"]): r for _, r in seeds.iterrows()}
+    first = {group[0].label: method for method, group in multi_seed(runs).items() if method in stats}
+    rows = []
+    for label, row in ate.iterrows():
+        if label in first:
+            stat = stats[first[label]]
+            rows.append([seed_row_label(first[label], int(stat["seeds"]))]
+                        + [mean_sd(stat[a], stat[f"{a}_sd"]) for a in ate.columns])
+        rows.append([label] + [format_value(v) for v in row.tolist()])
     return ["", "ATE RMSE under each alignment the evaluation computed (`se3`: rotation and translation fitted; "
             "`sim3`: also the scale), for comparisons on equal terms:", ""] + markdown_table(header, rows)
+
+
+def seeds_markdown(runs: Sequence[MethodRun]) -> list[str]:
+    """How many training seeds each method was evaluated with, and the training run of each seed."""
+    groups = seed_groups(runs)
+    seeded = {m: g for m, g in groups.items() if all(r.seed for r in g)}
+    if not seeded:
+        return ["No evaluation run of this study has a training seed (tag `seed`): every method was evaluated "
+                "once."]
+    lines = ["Every learned method is trained once per seed (`profile.reproduce.seeds`) and each training run "
+             "is evaluated as its own MLflow run (tag `seed`). The tables give each seed its own row and, with "
+             "two seeds or more, a row of the mean ± sample standard deviation (ddof=1) over the seeds; the "
+             "comparison with the trivial baselines is made per seed. The error-vs-length figures draw the mean "
+             "over seeds (band: ± sd), the trajectory figures the smallest seed's estimate.", ""]
+    rows = [[m, str(len(g)), ", ".join(f"{r.seed}: `{r.training_run_id}`" if r.training_run_id else
+                                       f"{r.seed}: {MISSING}" for r in g)] for m, g in seeded.items()]
+    lines += markdown_table(["Method", "Seeds", "Training run of each seed"], rows) + [""]
+    learned = {m: [r.seed for r in g] for m, g in seeded.items() if g[0].kind == "learned"}
+    if len({tuple(s) for s in learned.values()}) > 1:
+        lines.append("- The learned methods were not evaluated with the same seeds ("
+                     + "; ".join(f"{m}: {', '.join(str(x) for x in s)}" for m, s in learned.items())
+                     + "): their means are over different numbers of training runs.")
+    once = [m for m, g in groups.items() if m not in seeded and g[0].kind == "learned"]
+    if once:
+        lines.append(f"- Learned methods evaluated once, without a training seed (an explicit checkpoint, or an "
+                     f"evaluation from before runs were tagged with seeds): {', '.join(once)}.")
+    fixed = [m for m, g in groups.items() if m not in seeded and g[0].kind != "learned"]
+    if fixed:
+        lines.append(f"- Evaluated once (nothing trained, no seed): {', '.join(fixed)}.")
+    return lines
 
 
 def class_markdown(table: pd.DataFrame, lengths: Sequence[float]) -> list[str]:
@@ -73,7 +141,7 @@ def _utc(ms: int | None) -> str:
 def provenance_markdown(runs: Sequence[MethodRun], machine: dict[str, Any]) -> list[str]:
     """Which runs, code, data and machine the numbers come from, and whether they agree across methods."""
     header = ["Method", "Evaluation run", "Finished (UTC)", "Profile", "Git commit", "Dataset digest", "Training run"]
-    rows = [[r.method, f"`{r.run_id}`", _utc(r.end_time_ms), r.tags.get(schema.TAG_PROFILE, MISSING),
+    rows = [[r.label, f"`{r.run_id}`", _utc(r.end_time_ms), r.tags.get(schema.TAG_PROFILE, MISSING),
              r.tags.get(schema.TAG_GIT_COMMIT, MISSING)[:12], r.tags.get(schema.TAG_DATASET_DIGEST, MISSING)[:12],
              f"`{r.training_run_id}`" if r.training_run_id else MISSING] for r in runs]
     lines = markdown_table(header, rows) + [""]
@@ -107,29 +175,46 @@ class ReportContent:
     summary: pd.DataFrame
     ate: pd.DataFrame
     classes: pd.DataFrame
-    comparison: list[str]
+    comparison: list[tuple[str | None, list[str]]]  # (heading: a method, or None) and its lines
     loss_notes: list[str]
     notes: list[str]
     figures: list[str]
     machine: dict[str, Any]
+    seed_summary: pd.DataFrame | None = None        # tables.seed_statistics of `summary`
+    seed_ate: pd.DataFrame | None = None            # tables.seed_statistics of `ate`
 
 
 def training_markdown(runs: Sequence[MethodRun], loss_notes: Sequence[str]) -> list[str]:
-    """Which learned methods' loss curves are drawn, and why the others are not."""
-    learned = [r.method for r in runs if r.kind == "learned"]
+    """Which learned methods' loss curves are drawn (several seeds: their mean, band ± sd), and why the others
+    are not."""
+    learned = [r for r in runs if r.kind == "learned"]
     if not learned:
         return ["No learned method in this study, so there are no loss curves."]
     skipped = {note.split(":", 1)[0] for note in loss_notes}
-    drawn = [m for m in learned if m not in skipped]
-    lines = [f"- Training and validation loss per epoch of {', '.join(drawn)}: `loss_curves.png` "
+    drawn: dict[str, list[MethodRun]] = {}
+    for run in learned:
+        if run.label not in skipped:
+            drawn.setdefault(run.method, []).append(run)
+    names = [f"{m} (mean over seeds {', '.join(str(r.seed) for r in g)}, band ± sd)" if len(g) > 1 else g[0].label
+             for m, g in drawn.items()]
+    lines = [f"- Training and validation loss per epoch of {', '.join(names)}: `loss_curves.png` "
              "(data: `loss_curves.csv`)." if drawn else "- No learned method has a training run with losses."]
     return lines + [f"- {note}" for note in loss_notes]
+
+
+def comparison_markdown(blocks: Sequence[tuple[str | None, list[str]]]) -> list[str]:
+    """The comparison's lines as bullets, under a heading per method."""
+    lines: list[str] = []
+    for heading, block in blocks:
+        lines += ([f"### {heading}", ""] if heading else []) + [f"- {line}" for line in block] + [""]
+    return lines[:-1]
 
 
 def render_markdown(c: ReportContent) -> str:
     """report.md: tables, the comparison with the trivial baselines, figures, provenance and notes."""
     lines = [f"# EndoVO Bench report: {c.study}", "",
-             f"Rebuilt from {len(c.runs)} FINISHED evaluation runs (the latest per method) in MLflow experiment "
+             f"Rebuilt from {len(c.runs)} FINISHED evaluation runs (the latest per method and training seed) in "
+             "MLflow experiment "
              f"`{c.experiment}` of tracking store `{c.uri}`. Re-make it with `endovo-report study={c.study}`.", "",
              "## Methods against metrics", "",
              "Means over the test sequences. ATE: RMSE of the absolute trajectory error after the stated alignment "
@@ -137,13 +222,18 @@ def render_markdown(c: ReportContent) -> str:
              "the relative pose error over all pairs whose ground-truth path length between them is the stated "
              "length (translation in mm, rotation in degrees). Coverage: fraction of ground-truth frames with an "
              "estimate; Failed: sequences without a usable estimate (coverage 0). All metrics computed by evo.", ""]
-    lines += summary_markdown(c.summary, c.lengths) + ate_markdown(c.ate) + ["", "## By trajectory class", ""]
+    lines += summary_markdown(c.summary, c.lengths, c.seed_summary) + ate_markdown(c.ate, c.seed_ate, c.runs)
+    lines += ["", "## Seeds", ""] + seeds_markdown(c.runs) + ["", "## By trajectory class", ""]
     lines += class_markdown(c.classes, c.lengths) + ["", f"## {COMPARISON_HEADING}", ""]
     lines += [f"Each comparison uses the evaluated path length nearest {c.reference_mm:g} mm "
               "(`reference_length_mm`) at which both methods have values; a method beats a baseline when its "
               "mean translation RPE there is lower and it is lower on significantly more test sequences than "
-              f"chance gives (one-sided sign test, p < {SIGNIFICANCE:g}).", ""]
-    lines += [f"- {line}" for line in c.comparison] + ["", "## Training", ""]
+              f"chance gives (one-sided sign test, p < {SIGNIFICANCE:g}). The same rule decides the ATE without "
+              "alignment (per test sequence, the method's unaligned ATE against the baseline's); the Sim(3)-"
+              "aligned ATE (the trajectory's shape once scale, rotation and offset are fitted) is compared with "
+              "constant_velocity's by its mean. A method "
+              "evaluated per training seed is judged on each seed.", ""]
+    lines += comparison_markdown(c.comparison) + ["", "## Training", ""]
     lines += training_markdown(c.runs, c.loss_notes)
     lines += ["", "## Figures", ""] + [f"![{name}]({name})" for name in c.figures] + ["", "## Provenance", ""]
     lines += provenance_markdown(c.runs, c.machine) + ["", "## Notes", ""]

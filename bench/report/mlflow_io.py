@@ -29,15 +29,15 @@ from bench.report.core import (  # noqa: E402
     ReportError,
     SampleTrack,
     describe,
-    latest_per_method,
+    latest_runs,
 )
-from bench.report.tables import LOGGED_CURVES, read_metrics_csv, sort_frame  # noqa: E402
+from bench.report.tables import LOGGED_CURVES, REPORT_COLUMNS, read_metrics_csv, sort_frame  # noqa: E402
 from endovo.data.errors import DatasetError  # noqa: E402
 from endovo.evaluate import FRAME_COLUMNS, EvaluationError, align_estimate, associate  # noqa: E402
 from endovo.trajectory import Trajectory  # noqa: E402
 
 RUN_PAGE = 1000
-HISTORY_COLUMNS = ["method", "training_run_id", "metric", "epoch", "value"]
+HISTORY_COLUMNS = ["method", "seed", "training_run_id", "metric", "epoch", "value"]
 
 
 # --- finding the runs -----------------------------------------------------------------------------------------
@@ -64,7 +64,8 @@ def to_method_run(run: Any) -> MethodRun:
 
 
 def find_evaluation_runs(client: MlflowClient, uri: str, study: str, experiment: str | None = None) -> list[MethodRun]:
-    """The study's FINISHED evaluation runs, the latest per method; a clear error when there are none."""
+    """The study's FINISHED evaluation runs, the latest per method and training seed (`latest_runs`); a clear
+    error when there are none."""
     experiment = experiment or study
     if "'" in study:
         raise ReportError(f"study {study!r}: a study name cannot contain a single quote (MLflow filter syntax)")
@@ -83,7 +84,7 @@ def find_evaluation_runs(client: MlflowClient, uri: str, study: str, experiment:
         extra = f" ({len(unfinished)} not FINISHED: failed, killed or still running)" if unfinished else ""
         raise ReportError(f"no FINISHED evaluation runs for study {study!r} in experiment {experiment!r} of "
                           f"tracking store {uri}{extra}; run endovo-evaluate for this study first")
-    return latest_per_method(to_method_run(r) for r in finished)
+    return latest_runs(to_method_run(r) for r in finished)
 
 
 # --- metrics.csv ------------------------------------------------------------------------------------------------
@@ -117,10 +118,11 @@ def download_metrics(client: MlflowClient, run: MethodRun, dst: Path) -> pd.Data
 
 
 def load_frame(client: MlflowClient, runs: Sequence[MethodRun], dst: Path) -> pd.DataFrame:
-    """All runs' metrics.csv, concatenated in canonical order."""
-    frames = [download_metrics(client, run, dst) for run in runs]
+    """All runs' metrics.csv with each run's training seed (column `seed`, REPORT_COLUMNS; empty for a run
+    without one), concatenated in canonical order."""
+    frames = [download_metrics(client, run, dst).assign(seed=run.seed or "") for run in runs]
     frame = pd.concat(frames, ignore_index=True).astype({"length_mm": "float64", "value": "float64"})
-    return sort_frame(frame)
+    return sort_frame(frame[list(REPORT_COLUMNS)])
 
 
 # --- trajectories -----------------------------------------------------------------------------------------------
@@ -159,13 +161,13 @@ def load_samples(client: MlflowClient, runs: Sequence[MethodRun], sequences: Seq
         missing = _missing_tracks(client, run, sequences)
         for sequence in sequences:
             if missing[sequence]:
-                notes.append(f"trajectory of {run.method} on {sequence} not drawn: {describe(run)} has no "
+                notes.append(f"trajectory of {run.label} on {sequence} not drawn: {describe(run)} has no "
                              f"{', '.join(missing[sequence])} artifact")
                 continue
             try:
                 tracks.append(load_sample(client, run, sequence, dst))
             except (DatasetError, EvaluationError, MlflowException, OSError) as exc:
-                notes.append(f"trajectory of {run.method} on {sequence} not drawn: {exc}")
+                notes.append(f"trajectory of {run.label} on {sequence} not drawn: {exc}")
     return tracks, notes
 
 
@@ -202,16 +204,16 @@ def training_history(client: MlflowClient, run: MethodRun) -> tuple[pd.DataFrame
     """Per-epoch losses of a learned method's training run, or why there are none."""
     run_id = run.training_run_id
     if run_id is None:
-        return None, f"{run.method}: the evaluation run has no training_run_id tag; loss curve skipped"
+        return None, f"{run.label}: the evaluation run has no {schema.TAG_TRAINING_RUN_ID} tag; loss curve skipped"
     try:
         client.get_run(run_id)
         histories = {key: client.get_metric_history(run_id, key) for key in LOSS_METRICS}
     except MlflowException:
-        return None, f"{run.method}: training run {run_id} is not in the tracking store; loss curve skipped"
-    rows = [(run.method, run_id, key, int(m.step), float(m.value)) for key, history in histories.items()
+        return None, f"{run.label}: training run {run_id} is not in the tracking store; loss curve skipped"
+    rows = [(run.method, run.seed or "", run_id, key, int(m.step), float(m.value)) for key, history in histories.items()
             for m in history]
-    if not any(key in PLOTTED_LOSSES for _, _, key, _, _ in rows):
-        return None, (f"{run.method}: training run {run_id} logged no {schema.TRAIN_LOSS} or {schema.VAL_LOSS}; "
+    if not any(row[3] in PLOTTED_LOSSES for row in rows):
+        return None, (f"{run.label}: training run {run_id} logged no {schema.TRAIN_LOSS} or {schema.VAL_LOSS}; "
                       "loss curve skipped")
     frame = pd.DataFrame(rows, columns=HISTORY_COLUMNS)
     return frame.sort_values(["metric", "epoch"], kind="mergesort").reset_index(drop=True), None
@@ -233,6 +235,12 @@ def training_histories(client: MlflowClient, runs: Sequence[MethodRun]) -> tuple
 
 # --- the report run -----------------------------------------------------------------------------------------------
 
+def source_param(run: MethodRun) -> str:
+    """The report run's param naming a source run: `source.<method>`, `source.<method>-seed<seed>` per seed
+    (MLflow keys cannot hold the label's parentheses)."""
+    return f"{schema.PARAM_SOURCE_PREFIX}{run.method}" + (f"-seed{run.seed}" if run.seed else "")
+
+
 def log_report(uri: str, experiment: str, study: str, out_dir: Path, runs: Sequence[MethodRun],
                lengths: Sequence[float]) -> str:
     """The report's files as artifacts of a `report` run in the study's experiment, naming its source runs."""
@@ -241,7 +249,7 @@ def log_report(uri: str, experiment: str, study: str, out_dir: Path, runs: Seque
     tags = {schema.TAG_RUN_TYPE: schema.RUN_TYPE_REPORT, schema.TAG_STUDY: study,
             schema.TAG_PROFILE: ",".join(profiles), schema.TAG_GIT_COMMIT: ",".join(commits)}
     with tracked_run(uri, experiment, schema.RUN_TYPE_REPORT, tags) as active:
-        mlflow.log_params({f"{schema.PARAM_SOURCE_PREFIX}{r.method}": r.run_id for r in runs})
+        mlflow.log_params({source_param(r): r.run_id for r in runs})
         mlflow.log_param(schema.PARAM_LENGTHS_MM, json.dumps([float(mm) for mm in lengths]))
         mlflow.log_artifacts(str(out_dir))
     return active.info.run_id

@@ -1,5 +1,7 @@
 """The honest comparison with the trivial baselines: a method beats zero_motion or constant_velocity only when
-its mean translation RPE is lower AND a one-sided sign test over the test sequences agrees (p < SIGNIFICANCE).
+its mean translation RPE is lower AND a one-sided sign test over the test sequences agrees (p < SIGNIFICANCE);
+the same rule for its ATE without alignment, and whether its Sim(3)-aligned ATE is below constant_velocity's.
+A method evaluated once per training seed is judged per seed, and the seeds are counted up.
 Pure pandas/scipy on the summary table and the per-sequence metrics rows: no MLflow."""
 
 from __future__ import annotations
@@ -52,17 +54,22 @@ def _verdict(translation_better: bool, rotation_better: bool) -> str:
     return "it does not beat it"
 
 
-def paired_wins(per_sequence: pd.DataFrame, method: str, baseline: str, length_mm: float) -> PairedWins | None:
-    """Sequences on which `method`'s translation RPE at the length is lower than `baseline`'s, and the one-sided
-    sign test's p-value (scipy.stats.binomtest over the untied sequences, H1: the method is lower more often).
+def paired_wins(per_sequence: pd.DataFrame, method: str, baseline: str, length_mm: float | None,
+                metric: str = "rpe_t_rmse") -> PairedWins | None:
+    """Sequences on which `method`'s translation RPE at the length (or another per-sequence `metric`; length
+    None: a metric without length, e.g. ate_rmse) is lower than `baseline`'s, and the one-sided sign test's
+    p-value (scipy.stats.binomtest over the untied sequences, H1: the method is lower more often).
 
     Why a test: with a few dozen test sequences, mean RPEs a hundredth of a millimetre apart say nothing, and
     a mean can be won by one sequence; the sign test asks whether the method is lower on more sequences than
     chance would give. None when the two share no sequence with values at that length."""
     from scipy.stats import binomtest
 
-    rows = per_sequence[(per_sequence["metric"] == "rpe_t_rmse")
-                        & per_sequence["length_mm"].apply(lambda x: finite(x) and math.isclose(x, length_mm))]
+    if length_mm is None:
+        at_length = per_sequence["length_mm"].isna()
+    else:
+        at_length = per_sequence["length_mm"].apply(lambda x: finite(x) and math.isclose(x, length_mm))
+    rows = per_sequence[(per_sequence["metric"] == metric) & at_length]
     values = rows.pivot_table(index="sequence", columns="method", values="value", aggfunc="first")
     if method not in values or baseline not in values:
         return None
@@ -139,3 +146,133 @@ def comparison_lines(summary: pd.DataFrame, lengths: Sequence[float], reference_
                        for base in baselines]
         lines += [c.text for _, c in comparisons] + [_verdict_line(row["method"], comparisons)]
     return lines
+
+
+# --- ATE, per seed, and across seeds ------------------------------------------------------------------------------
+
+SIM3_BASELINE = "constant_velocity"  # the Sim(3) ATE a method is held against (scale-free: does it get the shape)
+
+
+@dataclass(frozen=True)
+class EntryVerdict:
+    """What one method (one seed of it) achieved against the trivial baselines."""
+
+    label: str
+    seed: str
+    beats_rpe: bool          # every trivial baseline, translation RPE (mean and sign test)
+    beats_ate: bool          # every trivial baseline, ATE without alignment (mean and sign test)
+    sim3_below: bool | None  # Sim(3) ATE below constant_velocity's; None when either has none
+
+
+def _ate(ate: pd.DataFrame, label: str, alignment: str) -> float:
+    if label not in ate.index or alignment not in ate.columns:
+        return math.nan
+    return float(ate.loc[label, alignment])
+
+
+def compare_ate(method: str, baseline: str, ate: pd.DataFrame, per_sequence: pd.DataFrame) -> Comparison:
+    """`method` against `baseline` in ATE without alignment: lower mean over the test sequences AND lower on
+    significantly more sequences (one-sided sign test, p < SIGNIFICANCE) beats it. `ate`: ate_by_alignment;
+    `per_sequence`: metrics rows of every alignment (only `none` is used)."""
+    mean_a, mean_b = _ate(ate, method, "none"), _ate(ate, baseline, "none")
+    if not (finite(mean_a) and finite(mean_b)):
+        lacking = [name for name, x in ((method, mean_a), (baseline, mean_b)) if not finite(x)]
+        return Comparison(f"{method} vs {baseline}: no ATE without alignment for {' and '.join(lacking)} "
+                          "(alignment none not evaluated).", False, None)
+    paired = paired_wins(per_sequence[per_sequence["alignment"] == "none"], method, baseline, None, "ate_rmse")
+    significant = paired is not None and paired.p_value < SIGNIFICANCE
+    beats = mean_a < mean_b and significant
+    if paired is None:
+        counted = "no test sequence has both"
+    else:
+        tied = f" ({paired.ties} tied)" if paired.ties else ""
+        spread = "" if significant else f", not significant at {SIGNIFICANCE:g}"
+        counted = (f"lower on {paired.wins} of the {paired.sequences} test sequences{tied} (one-sided sign test "
+                   f"p = {paired.p_value:.2g}{spread})")
+    return Comparison(f"{method}'s ATE without alignment is {mean_a:.2f} vs {mean_b:.2f} mm for {baseline}, "
+                      f"{counted}: it {'beats' if beats else 'does not beat'} it in unaligned ATE.", beats, None)
+
+
+def _ate_verdict_line(method: str, comparisons: Sequence[tuple[str, Comparison]]) -> str:
+    beaten = [name for name, c in comparisons if c.beats]
+    unbeaten = [name for name, c in comparisons if not c.beats]
+    if not unbeaten:
+        return f"Verdict: {method} beats every trivial baseline in ATE without alignment."
+    also = f" (it does beat {', '.join(beaten)})" if beaten else ""
+    return f"Verdict: {method} does not beat {', '.join(unbeaten)} in ATE without alignment{also}."
+
+
+def sim3_line(method: str, ate: pd.DataFrame) -> tuple[str, bool | None]:
+    """Whether the method's Sim(3)-aligned ATE (mean over sequences) is below constant_velocity's."""
+    base = SIM3_BASELINE
+    if base not in ate.index:
+        return f"Sim(3) ATE: no {base} in this study to compare {method} with.", None
+    ours, theirs = _ate(ate, method, "sim3"), _ate(ate, base, "sim3")
+    if not (finite(ours) and finite(theirs)):
+        lacking = [name for name, x in ((method, ours), (base, theirs)) if not finite(x)]
+        return (f"Sim(3) ATE: {' and '.join(lacking)} {'have' if len(lacking) > 1 else 'has'} no Sim(3)-aligned "
+                f"ATE (add sim3 to the evaluation's also_align), so {method} is not compared with {base} after "
+                "alignment.", None)
+    below = ours < theirs
+    return (f"Sim(3)-aligned ATE (mean over the test sequences): {method} {ours:.2f} mm vs {theirs:.2f} mm for "
+            f"{base}: {'below' if below else 'not below'} it.", below)
+
+
+def _across_seeds(method: str, verdicts: Sequence[EntryVerdict]) -> str:
+    """One sentence counting the seeds on which the method beats the baselines."""
+    def count(hits: list[str], of: int, unit: str = "") -> str:
+        which = f" (seed{'s' if len(hits) > 1 else ''} {', '.join(hits)})" if 0 < len(hits) < of else ""
+        return f"{len(hits)} of {of}{unit}{which}"
+
+    seeds = ", ".join(v.seed for v in verdicts)
+    n = len(verdicts)
+    sim3 = [v for v in verdicts if v.sim3_below is not None]
+    text = (f"Across its {n} training seeds ({seeds}): {method} beats every trivial baseline in translation RPE "
+            f"on {count([v.seed for v in verdicts if v.beats_rpe], n, ' seeds')} and in ATE without alignment on "
+            f"{count([v.seed for v in verdicts if v.beats_ate], n)}")
+    if sim3:
+        text += f"; its Sim(3) ATE is below {SIM3_BASELINE}'s on {count([v.seed for v in sim3 if v.sim3_below], n)}"
+    return text + "."
+
+
+def comparison_blocks(summary: pd.DataFrame, lengths: Sequence[float], reference_mm: float,
+                      primary: pd.DataFrame, frame: pd.DataFrame,
+                      ate: pd.DataFrame) -> list[tuple[str | None, list[str]]]:
+    """The comparison section, one (heading, lines) block per method: for each of its seeds (or its single
+    run) the translation-RPE comparisons with each trivial baseline and their verdict (`compare_pair` with the
+    sign test on `primary`, the rows under each method's own alignment), the same for ATE without alignment
+    (`compare_ate` on `frame`, the rows of every alignment) and the Sim(3) ATE against constant_velocity; for
+    a method with several seeds, first a line counting the seeds. A single (None, [message]) block when there
+    is no baseline or nothing to compare with it."""
+    baselines = [row for _, row in summary.iterrows() if row["method"] in TRIVIAL_METHODS or row["kind"] == "trivial"]
+    contenders = [row for _, row in summary.iterrows() if row["kind"] in ("learned", *TRADITIONAL_KINDS)
+                  and row["method"] not in TRIVIAL_METHODS]
+    if not baselines or not contenders:
+        return [(None, comparison_lines(summary, lengths, reference_mm, primary))]
+    groups: dict[str, list[pd.Series]] = {}
+    for row in contenders:
+        groups.setdefault(str(row.get("base_method") or row["method"]), []).append(row)
+    blocks: list[tuple[str | None, list[str]]] = []
+    for method, rows in groups.items():
+        block: list[str] = []
+        verdicts = []
+        for row in rows:
+            label = str(row["method"])
+            rpe = [(base["method"], compare_pair(row, base, lengths, reference_mm, primary)) for base in baselines]
+            block += [c.text for _, c in rpe] + [_verdict_line(label, rpe)]
+            if finite(_ate(ate, label, "none")):
+                ates = [(base["method"], compare_ate(label, str(base["method"]), ate, frame)) for base in baselines]
+                block += [c.text for _, c in ates] + [_ate_verdict_line(label, ates)]
+            else:
+                ates = []
+                block.append(f"ATE without alignment: not evaluated for {label} (scored under "
+                             f"{row['alignment']}), so no verdict on it.")
+            sim3, below = sim3_line(label, ate)
+            block.append(sim3)
+            verdicts.append(EntryVerdict(label, str(row.get("seed") or ""), all(c.beats for _, c in rpe),
+                                         bool(ates) and all(c.beats for _, c in ates), below))
+        seeded = len(rows) > 1 and all(v.seed for v in verdicts)
+        if seeded:
+            block.insert(0, _across_seeds(method, verdicts))
+        blocks.append((f"{method} ({len(rows)} seeds)" if seeded else method, block))
+    return blocks

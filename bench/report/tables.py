@@ -1,7 +1,10 @@
 """The report's tables from the runs' tidy metrics rows (endovo.evaluate.FRAME_COLUMNS): pure pandas, no MLflow.
 
 Every mean is over the test sequences, NaN skipped; a method is always shown under its own alignment (tag
-`alignment`), the other alignments its metrics.csv holds only in the ATE-by-alignment table.
+`alignment`), the other alignments its metrics.csv holds only in the ATE-by-alignment table. A learned method
+evaluated once per training seed has one row per seed (its `label`, e.g. `realEndoVO (seed 1)`: the `method`
+column of the frames these functions take, see `with_labels`) and, with two seeds or more, the mean and
+sample standard deviation over its seeds (`seed_statistics`).
 """
 
 from __future__ import annotations
@@ -14,10 +17,21 @@ import numpy as np
 import pandas as pd
 
 from bench import schema
-from bench.report.core import MethodRun, ReportError, class_rank, describe, method_sort_key
-from endovo.evaluate import error_vs_length
+from bench.report.core import (
+    MethodRun,
+    ReportError,
+    class_rank,
+    describe,
+    entry_label,
+    multi_seed,
+    run_sort_key,
+    seed_rank,
+)
+from endovo.evaluate import FRAME_COLUMNS, error_vs_length
 
-SORT_COLUMNS = ["method", "sequence", "alignment", "metric", "length_mm"]
+# the report's metrics.csv: the evaluations' rows with the training seed of each (empty for methods without)
+REPORT_COLUMNS = (FRAME_COLUMNS[0], "seed", *FRAME_COLUMNS[1:])
+SORT_COLUMNS = ["method", "seed", "sequence", "alignment", "metric", "length_mm"]
 # summary column -> the logged MLflow metric it must agree with
 LOGGED_SCALARS = {"ate_rmse_mm": schema.EVAL_ATE_RMSE_MM, "coverage": schema.EVAL_COVERAGE,
                   "time_per_frame_ms": schema.EVAL_TIME_PER_FRAME_MS}
@@ -47,7 +61,7 @@ def primary_rows(frame: pd.DataFrame, runs: Sequence[MethodRun]) -> pd.DataFrame
     """Each method's rows under its own alignment (tag `alignment`): metrics.csv also holds extra alignments."""
     parts = []
     for run in runs:
-        rows = frame[frame["method"] == run.method]
+        rows = frame[frame["method"] == run.label]
         scored = sorted(rows["alignment"].unique())
         if run.alignment not in scored:
             raise ReportError(f"{describe(run)}: tag alignment={run.alignment} but its metrics.csv has only "
@@ -56,10 +70,25 @@ def primary_rows(frame: pd.DataFrame, runs: Sequence[MethodRun]) -> pd.DataFrame
     return pd.concat(parts, ignore_index=True)
 
 
+def _sort_key(column: pd.Series) -> pd.Series:
+    """Seeds sort as numbers (2 before 10); the other columns as they are."""
+    if column.name != "seed":
+        return column
+    return column.map(lambda seed: seed_rank(seed)[1] if seed_rank(seed)[0] == 1 else math.nan)
+
+
 def sort_frame(frame: pd.DataFrame) -> pd.DataFrame:
     """One canonical row order, so that a rebuild from the same runs writes a byte-identical metrics.csv."""
-    ordered = frame.sort_values(SORT_COLUMNS, kind="mergesort", na_position="first")
+    columns = [c for c in SORT_COLUMNS if c in frame.columns]
+    ordered = frame.sort_values(columns, kind="mergesort", na_position="first", key=_sort_key)
     return ordered.reset_index(drop=True)
+
+
+def with_labels(frame: pd.DataFrame) -> pd.DataFrame:
+    """The report's metrics rows with `method` replaced by each run's label (the method and its seed), so that
+    every table, curve and test below treats each seed of a method as its own entry."""
+    labels = [entry_label(m, s or None) for m, s in zip(frame["method"], frame["seed"])]
+    return frame.assign(method=labels).drop(columns="seed")
 
 
 def select_lengths(frame: pd.DataFrame, lengths_mm: Sequence[float] | None) -> list[float]:
@@ -117,10 +146,33 @@ def summary_table(frame: pd.DataFrame, runs: Sequence[MethodRun], lengths: Seque
     failed = coverage[coverage["value"] == 0.0].groupby("method")["sequence"].nunique()
     rows = []
     for run in runs:
-        numbers = table.loc[run.method].to_dict() if run.method in table.index else {}
-        rows.append({"method": run.method, "kind": run.kind, "alignment": run.alignment, **numbers,
-                     "failed": int(failed.get(run.method, 0))})
+        numbers = table.loc[run.label].to_dict() if run.label in table.index else {}
+        rows.append({"method": run.label, "kind": run.kind, "alignment": run.alignment, **numbers,
+                     "failed": int(failed.get(run.label, 0)), "base_method": run.method, "seed": run.seed or ""})
     return pd.DataFrame(rows).astype({"sequences": "int64", "failed": "int64"})
+
+
+def metric_columns(lengths: Sequence[float]) -> list[str]:
+    """The summary columns averaged over seeds: ATE, RPE at each length, coverage, time per frame."""
+    return (["ate_rmse_mm"] + [curve_column(m, mm) for m in LOGGED_CURVES for mm in lengths]
+            + ["coverage", "time_per_frame_ms"])
+
+
+def seed_statistics(table: pd.DataFrame, runs: Sequence[MethodRun], columns: Sequence[str]) -> pd.DataFrame:
+    """Per method evaluated with two seeds or more: the mean and the sample standard deviation (ddof=1) over its
+    per-seed rows of `table` (indexed by run label) of each column (`<column>` and `<column>_sd`), NaN skipped,
+    with `seeds` (how many) and the seeds themselves. One row per such method, in report order."""
+    rows = []
+    for method, group in multi_seed(runs).items():
+        part = table.reindex([r.label for r in group])
+        row: dict[str, object] = {"method": method, "kind": group[0].kind, "alignment": group[0].alignment,
+                                  "seeds": len(group), "seed_list": ", ".join(str(r.seed) for r in group)}
+        for column in columns:
+            values = part[column].astype(float) if column in part else pd.Series(dtype=float)
+            row[column] = float(values.mean()) if values.notna().any() else math.nan
+            row[f"{column}_sd"] = float(values.std(ddof=1)) if values.notna().sum() > 1 else math.nan
+        rows.append(row)
+    return pd.DataFrame(rows)
 
 
 def ate_by_alignment(frame: pd.DataFrame, runs: Sequence[MethodRun]) -> pd.DataFrame:
@@ -129,7 +181,7 @@ def ate_by_alignment(frame: pd.DataFrame, runs: Sequence[MethodRun]) -> pd.DataF
     ate = frame[frame["metric"] == "ate_rmse"].groupby(["method", "alignment"])["value"].mean().unstack("alignment")
     columns = [a for a in ("none", "se3", "sim3") if a in ate.columns] + sorted(set(ate.columns) - {"none", "se3",
                                                                                                   "sim3"})
-    return ate.reindex(index=[r.method for r in runs], columns=columns)
+    return ate.reindex(index=[r.label for r in runs], columns=columns)
 
 
 def class_table(frame: pd.DataFrame, runs: Sequence[MethodRun], lengths: Sequence[float]) -> pd.DataFrame:
@@ -142,9 +194,10 @@ def class_table(frame: pd.DataFrame, runs: Sequence[MethodRun], lengths: Sequenc
     curves = error_vs_length(at_lengths(classed, lengths), per_class=True)
     curves = curves[curves["trajectory_class"] != "all"]
     table = _scalar_means(classed, keys).join(_curve_columns(curves, keys, lengths)).reset_index()
-    order = {run.method: method_sort_key(run.method, run.kind) for run in runs}
-    table["_order"] = [(order.get(m, (9, 9, m)), class_rank(c)) for m, c in zip(table["method"],
-                                                                               table["trajectory_class"])]
+    order = {run.label: run_sort_key(run) for run in runs}
+    unknown = ((9, 9, ""), (0, 0.0, ""))
+    table["_order"] = [(order.get(m, unknown), class_rank(c)) for m, c in zip(table["method"],
+                                                                          table["trajectory_class"])]
     return table.sort_values("_order").drop(columns="_order").reset_index(drop=True)
 
 
