@@ -228,9 +228,14 @@ def run_learned(spec: dict[str, Any], name: str, tests: list[TestSequence], trai
     output = MethodOutput(tags={schema.TAG_CHECKPOINT: str(checkpoint),
                                 **({schema.TAG_TRAINING_RUN_ID: training_run} if training_run else {})})
     output.tags[schema.TAG_LSTM_RESET_EVERY] = str(reset_every)
+    symmetric = spec.get("time_symmetric", False)
+    if not isinstance(symmetric, bool):
+        raise ConfigError(f"config key methods.{name}.time_symmetric: expected true or false, got {symmetric!r}")
+    output.tags["time_symmetric"] = str(symmetric).lower()
     for index, test in enumerate(tqdm(tests, desc=f"{name}", unit="seq", leave=False, disable=not progress)):
         prediction = predict_relative_poses(model, np.asarray(frames.rgbd(index)), state["mean"],
-                                            float(state["translation_scale"]), reset_every=reset_every)
+                                            float(state["translation_scale"]), reset_every=reset_every,
+                                            time_symmetric=symmetric)
         gt = test.ground_truth
         output.trajectories[test.name] = trajectory_from_relatives(gt.timestamps, gt.poses_wc[0], prediction.relative_poses)
         output.seconds_per_frame[test.name] = prediction.seconds_per_frame

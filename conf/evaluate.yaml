@@ -22,11 +22,13 @@ baseline_train_data: [phantom/train, ex_vivo/train]  # constant_velocity's mean 
 lengths_mm: ${profile.evaluation.lengths_mm}
 also_align: [se3, sim3]             # ATE under these alignments too (the curves use each method's own)
 
+# learned methods: time_symmetric averages each pair's pose with the inverse of the swapped pair's (the same
+# for every learned method; endovo/models/symmetric.py); false = one pass per pair, as the paper
 methods:
-  simEndoVO: {kind: learned, experiment: sim_endovo, checkpoint: null, lstm_reset: window}
-  realEndoVO: {kind: learned, experiment: real_endovo, checkpoint: null, lstm_reset: window}
-  GoogLeNet: {kind: learned, experiment: googlenet, checkpoint: null}
-  ResNet50: {kind: learned, experiment: resnet50, checkpoint: null}
+  simEndoVO: {kind: learned, experiment: sim_endovo, checkpoint: null, lstm_reset: window, time_symmetric: true}
+  realEndoVO: {kind: learned, experiment: real_endovo, checkpoint: null, lstm_reset: window, time_symmetric: true}
+  GoogLeNet: {kind: learned, experiment: googlenet, checkpoint: null, time_symmetric: true}
+  ResNet50: {kind: learned, experiment: resnet50, checkpoint: null, time_symmetric: true}
   ORB-SLAM3: {kind: slam, alignment: sim3, baseline: "${orbslam3}"}
   zero_motion: {kind: trivial, method: zero_motion}
   constant_velocity: {kind: trivial, method: constant_velocity}
