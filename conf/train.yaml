@@ -28,8 +28,8 @@ train_data:
 loss:
   beta: auto         # a number, or auto: the end-of-training ratio of translation to rotation loss (README)
   beta_init: 1.0     # the starting beta for auto (translation loss in mm, quaternion loss unitless)
-  window_weight: 0.0 # weight of the loss on the window's chained motion beside the per-pair loss (0 = the
-                     # paper's loss only; endovo/models/loss.py::window_loss)
+  window_weight: 1.0 # weight of the loss on the window's chained motion beside the per-pair loss (0 = the
+                     # paper's loss only; endovo/models/loss.py::window_loss; README "What made realEndoVO track")
   standardize_targets: true # the regressor predicts z-scores of each pose component (training-set mean/std,
                      # endovo/models/pose_head.py); false = a plain linear regressor (README "Target standardisation")
 

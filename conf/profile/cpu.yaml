@@ -18,8 +18,8 @@ train:
   window: 6
   stride: 5
   batch_size: 16
-  epochs: 24
-  learning_rate: 3.0e-4   # Adam's initial rate; the paper's 1e-3 learns less in this profile's 24 epochs (README ablations)
+  epochs: 16              # with make reproduce's three seeds inside 90 minutes on 2 cores (README)
+  learning_rate: 3.0e-4   # Adam's initial rate; the paper's 1e-3 learned less in 24 epochs here (README ablations)
   windows_per_epoch: 800
   val_windows: 160
   patience: 6
@@ -28,6 +28,7 @@ evaluation:               # endovo-evaluate at this profile
   lengths_mm: [5, 10, 20, 40, 80]   # RPE path lengths (whole mm): the paper's error-vs-length curves
 reproduce:                # make reproduce (and the evaluation's seed list)
   seeds: [0, 1, 2]        # every learned method is trained and evaluated once per seed
-  budgets:                # per-experiment training overrides on top of `train` (logged as overrides)
-    googlenet: [profile.train.epochs=10]   # ~2x EndoVO's cost per pair on this CPU
-    resnet50: [profile.train.epochs=5]     # ~5x EndoVO's cost per pair
+  budgets:                # per-experiment training overrides on top of `train` (logged as overrides): every
+                          # method gets about the same training wall-clock as realEndoVO's 16 epochs here
+    googlenet: [profile.train.epochs=6]    # ~2.5x EndoVO's cost per pair on this CPU
+    resnet50: [profile.train.epochs=3]     # ~5x EndoVO's cost per pair
