@@ -19,9 +19,11 @@ from torch.utils.data import DataLoader
 
 from bench.config import build, compose_config
 from bench.environment import describe_machine, usable_cores
-from bench.paths import PROJECT_ROOT, resolve_path
-from bench.train import preprocess_config, split_folders
-from bench.generate import generate_simulated
+from bench.data_location import data_root as configured_data_root
+from bench.data_location import split_folders
+from bench.paths import PROJECT_ROOT
+from bench.preprocessing import preprocess_config
+from bench.simulated_data import generate_simulated
 from endovo.preprocess import RGBDWindows, training_mean
 from endovo.train import train_step
 
@@ -33,7 +35,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=PROJECT_ROOT / "results" / "bench-train")
     args = parser.parse_args()
     cfg = compose_config("train", [f"profile={args.profile}", "progress=false"])
-    data_root = resolve_path(str(cfg.data_root))
+    data_root = configured_data_root(cfg)
     generate_simulated(cfg, data_root, seed_key="data_seed")
     train_t = cfg.profile.train
     data = RGBDWindows(split_folders(cfg, data_root, "train_data.train"), preprocess_config(cfg), int(train_t.window),

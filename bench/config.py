@@ -42,6 +42,19 @@ def value(cfg: DictConfig, key: str) -> Any:
     return OmegaConf.to_container(node, resolve=True) if isinstance(node, (DictConfig, ListConfig)) else node
 
 
+def typed_value(cfg: DictConfig, key: str, kind: type, optional: bool = False) -> Any:
+    """A config value converted to int/float/bool, naming the key (not a caller's) when it does not convert."""
+    raw = value(cfg, key)
+    if raw is None and optional:
+        return None
+    try:
+        if kind is bool and not isinstance(raw, bool):
+            raise ValueError(f"expected true or false, got {raw!r}")
+        return kind(raw)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"config key {key}: expected {kind.__name__}, got {raw!r} ({exc})") from None
+
+
 def compose_config(config_name: str, overrides: list[str] | None = None) -> DictConfig:
     """Compose a primary config from conf/ outside of @hydra.main (tests, notebooks)."""
     import bench.paths  # noqa: F401  (registers the project_root resolver)

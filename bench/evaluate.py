@@ -41,10 +41,12 @@ from baselines.orbslam3.baseline import ConfigValueError, OrbSlam3Baseline
 from baselines.trivial import TRIVIAL_METHODS, mean_training_motion, trivial_relative_poses
 from bench import schema
 from bench.config import ConfigError, value
-from bench.generate import generate_simulated
+from bench.data_location import data_root as configured_data_root
+from bench.data_location import dataset_digest, split_folders
+from bench.failures import task_wrapper
 from bench.paths import CONFIG_DIR, resolve_path
+from bench.simulated_data import generate_simulated
 from bench.tracking import ensure_experiment, standard_tags, tracked_run, tracking_uri
-from bench.train import dataset_digest, split_folders
 from endovo.data.errors import DatasetError
 from endovo.data.format import read_meta, read_sequence
 from endovo.data.torch_dataset import relative_pose_targets
@@ -422,7 +424,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     # a length beyond a short sequence's path is NaN and counted as missing in the report; one line per
     # (method, sequence, length) on the console would bury the progress
     logging.getLogger("endovo.evaluate").setLevel(logging.ERROR)
-    data_root = resolve_path(str(value(cfg, "data_root")))
+    data_root = configured_data_root(cfg)
     profile = str(value(cfg, "profile.name"))
     generate_simulated(cfg, data_root, seed_key="data_seed")  # cached: no work when the data exists
     test_dirs = split_folders(cfg, data_root, "test_data", allow_test=True)
@@ -486,12 +488,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
 
 @hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name="evaluate")
+@task_wrapper("endovo-evaluate")
 def main(cfg: DictConfig) -> None:
-    try:
-        summary = run(cfg)
-    except (ConfigError, DatasetError) as exc:
-        print(f"endovo-evaluate: error: {exc}", file=sys.stderr)
-        sys.exit(2)
+    summary = run(cfg)
     print(json.dumps(summary, indent=2, default=str))
 
 

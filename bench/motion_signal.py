@@ -21,9 +21,11 @@ import pandas as pd
 
 from bench.config import compose_config
 from bench.environment import describe_machine
-from bench.generate import generate_simulated
-from bench.paths import PROJECT_ROOT, resolve_path
-from bench.train import preprocess_config, split_folders
+from bench.data_location import data_root as configured_data_root
+from bench.data_location import split_folders
+from bench.paths import PROJECT_ROOT
+from bench.preprocessing import preprocess_config
+from bench.simulated_data import generate_simulated
 from endovo.geometry import canonicalize_quaternions
 from endovo.preprocess import RGBDWindows
 
@@ -77,7 +79,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=PROJECT_ROOT / "results" / "motion-signal")
     args = parser.parse_args()
     cfg = compose_config("train", [f"profile={args.profile}", f"experiment={args.experiment}", "progress=false"])
-    data_root = resolve_path(str(cfg.data_root))
+    data_root = configured_data_root(cfg)
     generate_simulated(cfg, data_root, seed_key="data_seed")
     t = cfg.profile.train
     splits = {key: RGBDWindows(split_folders(cfg, data_root, f"train_data.{key}"), preprocess_config(cfg),

@@ -20,9 +20,9 @@ from typing import Any
 from omegaconf import ListConfig, OmegaConf
 
 from bench.config import ConfigError, compose_config
+from bench.failures import EXIT_NON_FINITE, EXIT_USER_ERROR, user_errors_exit
 from bench.paths import PROJECT_ROOT
 from bench.report import ReportError
-from endovo.data.errors import DatasetError
 from endovo.train import NonFiniteLossError
 
 EXPERIMENTS = ("real_endovo", "sim_endovo", "googlenet", "resnet50")
@@ -120,15 +120,10 @@ def reproduce(profile: str, stages: dict[str, list[str]] | None = None) -> dict[
 
 
 def main(argv: list[str] | None = None) -> int:
-    try:
+    # a user error: `reproduce: error: ...` and exit 2 (ConfigError, DatasetError, ReportError) or 3 (NaN loss)
+    with user_errors_exit("reproduce", {ReportError: EXIT_USER_ERROR, NonFiniteLossError: EXIT_NON_FINITE}):
         profile, stages = route_overrides(sys.argv[1:] if argv is None else argv)
         summary = reproduce(profile, stages)
-    except (ConfigError, DatasetError, ReportError) as exc:
-        print(f"reproduce: error: {exc}", file=sys.stderr)
-        return 2
-    except NonFiniteLossError as exc:
-        print(f"reproduce: error: {exc}", file=sys.stderr)
-        return 3
     print("\n=== done: " + ", ".join(f"{k} {v:.0f} s" for k, v in summary["timings_s"].items()))
     report_md = Path(summary["report"].report_md)
     print(f"report: {report_md.relative_to(PROJECT_ROOT) if report_md.is_relative_to(PROJECT_ROOT) else report_md}")

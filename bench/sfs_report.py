@@ -42,6 +42,7 @@ from scipy.stats import spearmanr
 from bench.environment import describe_machine
 from bench.paths import PROJECT_ROOT
 from bench.sim_scene import scene_spec
+from endovo.atomic import write_file_atomically
 from endovo.sfs import DEFAULT_ITERATIONS, luminance, normalize_depth, scaled_brightness, sfs_depth, tsai_shah
 from endovo.sim.organ import make_organ
 from endovo.sim.render import Renderer
@@ -291,7 +292,7 @@ def write_markdown(
         "Machine: " + ", ".join(f"{k}: {v}" for k, v in machine.items()),
         "",
     ]
-    _write_atomic(path, lambda tmp: tmp.write_text("\n".join(lines)))
+    write_file_atomically(path, lambda tmp: tmp.write_text("\n".join(lines)))
 
 
 def plot(table: pd.DataFrame, samples: dict, path: Path) -> None:
@@ -324,18 +325,8 @@ def plot(table: pd.DataFrame, samples: dict, path: Path) -> None:
     ax.set_xlabel("")
     ax.legend(fontsize=7, ncol=3, loc="lower center", bbox_to_anchor=(0.5, 1.0), frameon=False)
     fig.suptitle("Tsai-Shah SfS (larger = farther) against ground-truth depth, NanEye 128 px", y=0.95)
-    _write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=100, bbox_inches="tight", format="png"))
+    write_file_atomically(path, lambda tmp: fig.savefig(tmp, dpi=100, bbox_inches="tight", format="png"))
     plt.close(fig)
-
-
-def _write_atomic(path: Path, write: Callable[[Path], object]) -> None:
-    """Write through a temporary file in the same folder, so that an interrupted run leaves no half file."""
-    tmp = path.with_name(f".{path.name}.partial")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 def _positive_int(text: str) -> int:
@@ -355,7 +346,7 @@ def main(argv: list[str] | None = None) -> None:
     table, samples, context = run(args.frames, args.stride)
     timing = time_sfs()
     args.out.mkdir(parents=True, exist_ok=True)
-    _write_atomic(args.out / "sfs_vs_depth.csv", lambda tmp: table.to_csv(tmp, index=False))
+    write_file_atomically(args.out / "sfs_vs_depth.csv", lambda tmp: table.to_csv(tmp, index=False))
     write_markdown(table, context, timing, describe_machine(), command.strip(), args.out / "summary.md")
     plot(table, samples, args.out / "sfs_vs_depth.png")
     print(summary_table(table, ["domain"]).to_string(index=False))

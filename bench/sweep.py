@@ -38,21 +38,20 @@ import sys
 import uuid
 from datetime import datetime
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 from urllib.parse import urlparse
 
 from bench.tracking import PARENT_RUN_ENV, SWEEP_ID_ENV, ensure_experiment, standard_tags, tracking_uri
 
 import mlflow  # noqa: E402  (after bench.tracking: telemetry off before mlflow loads)
-from hydra.core.hydra_config import HydraConfig  # noqa: E402
 from hydra.core.override_parser.overrides_parser import OverridesParser  # noqa: E402
 from hydra.core.utils import JobReturn, JobStatus  # noqa: E402
-from hydra.errors import CompactHydraException  # noqa: E402
 from hydra.experimental.callback import Callback  # noqa: E402
-from hydra.types import RunMode  # noqa: E402
 from mlflow.entities import Param, Run  # noqa: E402
 from mlflow.tracking import MlflowClient  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
+
+from bench.failures import JobError  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -63,32 +62,8 @@ SEQUENTIAL_LAUNCHER = "hydra._internal.core_plugins.basic_launcher.BasicLauncher
 JOBLIB_LAUNCHER = "hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher"
 
 
-class SweepJobError(CompactHydraException):
-    """A sweep job's user error (config, data, NaN loss): Hydra records the job FAILED and runs the others.
-
-    Compact, so that Hydra prints the message alone, not a traceback.
-    """
-
-
 class SweepStoreError(Exception):
     """Parallel jobs pointed at a single-file tracking store."""
-
-
-def in_multirun() -> bool:
-    """True inside a job of `endovo-train -m`."""
-    return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
-
-
-def job_failure(message: str, exit_code: int) -> NoReturn:
-    """Report a user error: exit with `exit_code` in a single run; raise in a sweep job.
-
-    sys.exit inside a multirun job escapes Hydra's job handling (SystemExit is no Exception): the whole sweep
-    would end at that job, and the jobs after it would never run.
-    """
-    print(message, file=sys.stderr)
-    if in_multirun():
-        raise SweepJobError(message)
-    sys.exit(exit_code)
 
 
 def new_sweep_id(experiment: str) -> str:
@@ -237,8 +212,8 @@ def summary_markdown(summary: dict[str, Any]) -> str:
 def describe_failure(job_return: JobReturn) -> str:
     # JobReturn.return_value re-raises a failed job's exception (and prints to stderr); read it without that
     error = getattr(job_return, "_return_value", None)
-    if isinstance(error, SweepJobError):
-        text = str(error)  # already says what went wrong, in endovo-train's words
+    if isinstance(error, JobError):
+        text = str(error)  # already says what went wrong, in the entry point's words (bench/failures.py)
     elif isinstance(error, BaseException):
         text = f"{type(error).__name__}: {error}"
     else:

@@ -53,7 +53,7 @@ from bench.environment import describe_machine  # noqa: E402
 from bench.mlflow_server import ARTIFACTS_NAME, STORE_NAME, mlflow_server  # noqa: E402
 from bench.paths import PROJECT_ROOT, resolve_path  # noqa: E402
 from bench import schema  # noqa: E402
-from bench.atomic import write_atomically  # noqa: E402
+from endovo.atomic import write_folder_atomically  # noqa: E402
 from bench.sweep import child_runs, new_sweep_id, single_file_store  # noqa: E402
 
 DEFAULT_BETAS = "1,10,100,1000,auto"  # mm of translation error against unit quaternion error; auto: the paper's rule
@@ -93,10 +93,11 @@ def shared_overrides(overrides: list[str]) -> list[str]:
 
 def generate_data(experiment: str, profile: str, overrides: list[str]) -> None:
     """Build the training data once, before the jobs (parallel jobs must not build the same folders at once)."""
-    from bench.generate import generate_simulated
+    from bench.data_location import data_root
+    from bench.simulated_data import generate_simulated
 
     cfg = compose_config("train", [f"experiment={experiment}", f"profile={profile}", *plain_overrides(overrides)])
-    generate_simulated(cfg, resolve_path(str(cfg.data_root)), seed_key="data_seed")
+    generate_simulated(cfg, data_root(cfg), seed_key="data_seed")
 
 
 def served_folder(db: Path) -> Path:
@@ -394,7 +395,7 @@ def build_report(uri: str, parent_run_id: str, out_dir: Path, study: str | None 
         (folder / "sweep.json").write_text(json.dumps(meta, indent=2) + "\n")
         return frame
 
-    return write_atomically(out_dir, fill)
+    return write_folder_atomically(out_dir, fill)
 
 
 # ---------------------------------------------------------------------------------------------- entry

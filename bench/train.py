@@ -21,44 +21,18 @@ from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 
 from bench.config import ConfigError, build, value
+from bench.data_location import data_root as configured_data_root
+from bench.data_location import dataset_digest, split_folders
 from bench.distributed import follower_summary, is_rank_zero, launch_rank, preparation_lock
-from bench.generate import generate_simulated
+from bench.failures import EXIT_NON_FINITE, task_wrapper
 from bench.paths import CONFIG_DIR, resolve_path
-from bench.sweep import job_failure
+from bench.preprocessing import preprocess_config
+from bench.simulated_data import generate_simulated
 from bench.tracking import log_config, standard_tags, tracked_run, tracking_uri
-from endovo.data.errors import DatasetError
-from endovo.data.format import list_sequences, read_meta
-from endovo.preprocess import PreprocessConfig, RGBDWindows, training_mean
+from endovo.preprocess import RGBDWindows, training_mean
 from endovo.train import EpochRecord, NonFiniteLossError, TrainConfig, TrainResult, train
 
 RUN_ID_FILE = "mlflow_run_id"
-
-
-def split_folders(cfg: DictConfig, data_root: Path, key: str, allow_test: bool = False) -> list[Path]:
-    """Sequence folders of the `<dataset>/<split>` entries at config key `key`; test splits are refused unless
-    `allow_test` (the evaluation's own test data)."""
-    entries = value(cfg, key)
-    if not isinstance(entries, list) or not entries:
-        raise ConfigError(f"config key {key}: expected a non-empty list of <dataset>/<split>, got {entries!r}")
-    folders: list[Path] = []
-    for entry in entries:
-        parts = str(entry).split("/")
-        if len(parts) != 2:
-            raise ConfigError(f"config key {key}: {entry!r} is not <dataset>/<split>")
-        if parts[1] == "test" and not allow_test:
-            raise ConfigError(f"config key {key}: {entry!r} is a test split; training, validation and baselines never see test organs")
-        split_dir = data_root / str(value(cfg, "profile.name")) / parts[0] / parts[1]
-        found = list_sequences(split_dir)
-        if not found:
-            raise DatasetError(split_dir, f"no complete sequences (config key {key}); run endovo-generate for this profile")
-        folders += found
-    return folders
-
-
-def dataset_digest(folders: list[Path]) -> str:
-    """One digest of the exact sequences a run trained and validated on."""
-    digests = sorted(f"{p.parent.parent.name}/{p.parent.name}/{p.name}:{(read_meta(p) or {}).get('content_digest')}" for p in folders)
-    return hashlib.sha256("\n".join(digests).encode()).hexdigest()
 
 
 def training_key(cfg: DictConfig) -> str:
@@ -84,16 +58,6 @@ def checkpoint_folder(cfg: DictConfig) -> Path:
         return resolve_path(str(configured))
     root = resolve_path(str(value(cfg, "checkpoint_root")))
     return root / str(value(cfg, "profile.name")) / str(value(cfg, "experiment_name")) / training_key(cfg)
-
-
-def preprocess_config(cfg: DictConfig) -> PreprocessConfig:
-    try:
-        return PreprocessConfig(
-            image_size=tuple(value(cfg, "profile.train.image_size")),
-            sfs_iterations=int(value(cfg, "profile.train.sfs_iterations")),
-        )
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"config key profile.train: {exc}") from None
 
 
 def train_config(cfg: DictConfig, checkpoint_dir: Path) -> TrainConfig:
@@ -224,7 +188,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             if rank == 0:
                 print(f"endovo-train: reusing the finished training run {previous.info.run_id} (same training key)")
             return reused_summary(previous, uri)
-    data_root = resolve_path(str(value(cfg, "data_root")))
+    data_root = configured_data_root(cfg)
     with preparation_lock(data_root, enabled=bool(value(cfg, "trainer.distributed"))):  # torchrun ranks in turn
         generate_simulated(cfg, data_root, seed_key="data_seed")  # cached: no work when the data exists
         train_dirs = split_folders(cfg, data_root, "train_data.train")
@@ -278,13 +242,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
 
 @hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name="train")
+@task_wrapper("endovo-train", {NonFiniteLossError: EXIT_NON_FINITE})  # exits; in a sweep job raises (the others go on)
 def main(cfg: DictConfig) -> float:
-    try:
-        summary = run(cfg)
-    except (ConfigError, DatasetError) as exc:
-        job_failure(f"endovo-train: error: {exc}", 2)  # exits; raises instead in a sweep job (the others go on)
-    except NonFiniteLossError as exc:
-        job_failure(f"endovo-train: error: {exc}", 3)
+    summary = run(cfg)
     if is_rank_zero():  # torchrun's other ranks stay quiet
         print(json.dumps(summary, indent=2))
     # the objective of sweeps: beta-free (val_t and val_q each relative to the mean-motion predictor), since

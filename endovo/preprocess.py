@@ -12,7 +12,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import uuid
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Iterable, Sequence as SequenceOf
@@ -22,6 +21,7 @@ import torch
 from torch.utils.data import Dataset
 from tqdm import tqdm
 
+from endovo.atomic import write_file_atomically
 from endovo.data.torch_dataset import SequenceWindows
 from endovo.models.endovo_net import pairs_from_frames
 from endovo.sfs import sfs_depth
@@ -59,6 +59,11 @@ def rgbd_from_rgb(rgb: np.ndarray, config: PreprocessConfig) -> np.ndarray:
         out[start : start + SFS_BATCH, :3] = chunk.numpy()
         out[start : start + SFS_BATCH, 3] = np.clip(np.round(depth[:, 0].numpy() * 255.0), 0, 255).astype(np.uint8)
     return out
+
+
+def _save_npy(path: Path, array: np.ndarray) -> None:
+    with open(path, "wb") as handle:  # a handle: np.save would add `.npy` to a path not ending in it
+        np.save(handle, array)
 
 
 class RGBDWindows(Dataset):
@@ -113,10 +118,7 @@ class RGBDWindows(Dataset):
         frames = rgbd_from_rgb(np.asarray(self.windows.frames(index, "rgb")), self.config)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
-            with open(tmp, "wb") as handle:
-                np.save(handle, frames)
-            os.replace(tmp, path)
+            write_file_atomically(path, lambda tmp: _save_npy(tmp, frames))
             frames = np.load(path, mmap_mode="r")
         self._rgbd[index] = frames
         return frames

@@ -24,7 +24,8 @@ import pytest
 import yaml
 
 from bench.config import ConfigError, compose_config, value
-from bench.generate import run, simulation_specs
+from bench.generate import run
+from bench.simulated_data import simulation_specs
 from bench.paths import PROJECT_ROOT, resolve_path
 from endovo.camera import CameraModel
 from endovo.data.format import PARTIAL_MARKER, is_complete, read_meta, read_sequence, verify_digest

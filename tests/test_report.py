@@ -29,7 +29,7 @@ from scipy.spatial.transform import Rotation  # noqa: E402
 
 from bench.config import compose_config  # noqa: E402
 from bench.paths import PROJECT_ROOT  # noqa: E402
-from bench.atomic import write_atomically  # noqa: E402
+from endovo.atomic import write_folder_atomically  # noqa: E402
 from bench.report import ReportError, ReportResult, build_report  # noqa: E402
 from bench.report.app import report_options  # noqa: E402
 from bench.report.core import format_value  # noqa: E402
@@ -498,14 +498,14 @@ def test_a_method_worse_than_a_trivial_baseline_is_said_not_to_beat_it() -> None
 
 def test_a_failed_build_leaves_the_previous_report_untouched(tmp_path: Path) -> None:
     out = tmp_path / "results" / "study"
-    write_atomically(out, lambda folder: (folder / "report.md").write_text("first"))
+    write_folder_atomically(out, lambda folder: (folder / "report.md").write_text("first"))
 
     def broken(folder: Path) -> None:
         (folder / "report.md").write_text("half")
         raise RuntimeError("figure failed")
 
     with pytest.raises(RuntimeError):
-        write_atomically(out, broken)
+        write_folder_atomically(out, broken)
     assert (out / "report.md").read_text() == "first"
     assert [p.name for p in out.parent.iterdir()] == ["study"]
 

@@ -16,7 +16,8 @@ from mlflow.tracking import MlflowClient
 from conftest import TINY_NETWORK
 
 from bench.config import ConfigError, compose_config
-from bench.train import run, split_folders
+from bench.data_location import split_folders
+from bench.train import run
 from endovo.preprocess import PreprocessConfig, RGBDWindows, training_mean
 
 TRAIN = Path(sys.executable).with_name("endovo-train")

@@ -18,11 +18,10 @@ at every pyramid level and works in 35-pixel cells, so only a few pyramid levels
 from __future__ import annotations
 
 import math
-import os
-import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
+from endovo.atomic import write_text_atomically
 from endovo.camera import CameraModel
 
 ORB_BORDER = 16    # ORBextractor: keypoints are searched EDGE_THRESHOLD - 3 = 16 pixels inside each level's edge
@@ -128,7 +127,5 @@ def write_settings(path: str | Path, camera: CameraModel, extractor: ExtractorPa
     """Write the settings file atomically; `source` (the camera.yaml) is named in a comment."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
-    tmp.write_text(format_settings(settings_entries(camera, extractor), source))
-    os.replace(tmp, path)
+    write_text_atomically(path, format_settings(settings_entries(camera, extractor), source))
     return path

@@ -20,8 +20,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
-import uuid
 from collections import deque
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -31,6 +29,7 @@ import cv2
 import numpy as np
 
 from baselines.orbslam3.settings import ExtractorParams
+from endovo.atomic import write_text_atomically
 from endovo.data.format import decode_rgb, read_sequence
 
 VOCABULARY_FORMAT = 1  # bump when the builder changes, so cached vocabularies are rebuilt
@@ -274,15 +273,6 @@ def vocabulary_digest(frames: Sequence[Path], params: VocabularyParams, extracto
     return digest.hexdigest()
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def build_vocabulary(frames: Sequence[Path], params: VocabularyParams, extractor: ExtractorParams) -> VocabularyTree:
     """Extract descriptors of the frames, cluster a seeded subsample into a tree and weight its words."""
     per_image = [orb_descriptors(decode_rgb(frame), extractor) for frame in frames]
@@ -316,11 +306,11 @@ def ensure_vocabulary(
     if path.is_file():
         return path
     tree = build_vocabulary(frames, params, extractor)
-    _write_atomic(path, format_vocabulary(tree))
+    write_text_atomically(path, format_vocabulary(tree))
     info = {
         "digest": digest, "params": asdict(params), "extractor": asdict(extractor), "frames": len(frames),
         "sequences": sorted({str(f.parent.parent) for f in frames}), "nodes": len(tree.parents) - 1,
         "words": tree.num_words, "max_words": int(math.pow(params.k, params.levels)),
     }
-    _write_atomic(path.with_suffix(".json"), json.dumps(info, indent=2) + "\n")
+    write_text_atomically(path.with_suffix(".json"), json.dumps(info, indent=2) + "\n")
     return path

@@ -23,7 +23,6 @@ import os
 import signal
 import sys
 import time
-import uuid
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +35,7 @@ from baselines.orbslam3.protocol import (
     STATS_FILE,
     TRAJECTORY_FILE,
 )
+from endovo.atomic import write_text_atomically
 from endovo.data.errors import DatasetError
 from endovo.data.format import read_sequence
 from endovo.data.tum import write_tum_trajectory
@@ -79,9 +79,7 @@ class SegmentTracker:
 
 
 def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
-    tmp.write_text(json.dumps(data, indent=1) + "\n")
-    os.replace(tmp, path)
+    write_text_atomically(path, json.dumps(data, indent=1) + "\n")
 
 
 def summarise(states: list[str], segments: list[int], times: list[float]) -> dict[str, Any]:

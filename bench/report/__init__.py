@@ -11,7 +11,7 @@ trained per seed has a row per seed and the mean ± sample sd over its seeds), t
 per-epoch losses of the training run named by the `training_run_id` tag (names: bench/schema.py). So it can
 be re-made at any time without retraining or re-evaluating.
 
-It writes `out_dir` atomically (bench/atomic.py: built in a temporary folder beside it, then swapped in):
+It writes `out_dir` atomically (endovo/atomic.py: built in a temporary folder beside it, then swapped in):
 `report.md`, `metrics.csv` (all runs' tidy rows, `endovo.evaluate.FRAME_COLUMNS` with the run's `seed` after
 `method`, sorted), `loss_curves.csv` and seaborn PNG figures (`error_vs_length.png`, `error_vs_length_trad.png`,
 `error_vs_length_by_class.png`, `trajectories.png`, `trajectories_trad.png`, `loss_curves.png`), then logs the

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import sys
 from typing import Any
 
 from bench.report.build import ReportResult, build_report  # first: MLflow's environment before mlflow loads
@@ -12,6 +11,7 @@ import hydra  # noqa: E402
 from omegaconf import DictConfig  # noqa: E402
 
 from bench.config import ConfigError, value  # noqa: E402
+from bench.failures import EXIT_USER_ERROR, task_wrapper  # noqa: E402
 from bench.paths import CONFIG_DIR, resolve_path  # noqa: E402
 from bench.report.core import ReportError  # noqa: E402
 from bench.tracking import tracking_uri  # noqa: E402
@@ -42,12 +42,9 @@ def run(cfg: DictConfig) -> ReportResult:
 
 
 @hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name="report")
+@task_wrapper("endovo-report", {ReportError: EXIT_USER_ERROR})
 def main(cfg: DictConfig) -> None:
-    try:
-        result = run(cfg)
-    except (ConfigError, ReportError) as exc:
-        print(f"endovo-report: error: {exc}", file=sys.stderr)
-        sys.exit(2)
+    result = run(cfg)
     print(json.dumps({"report": str(result.report_md), "metrics": str(result.metrics_csv),
                       "figures": sorted(str(p) for p in result.figures.values()),
                       "methods": [r.label for r in result.runs], "report_run_id": result.report_run_id,

@@ -15,7 +15,7 @@ from bench.report import mlflow_io  # first: sets the MLflow environment before 
 from mlflow.exceptions import MlflowException  # noqa: E402
 from mlflow.tracking import MlflowClient  # noqa: E402
 
-from bench.atomic import write_atomically  # noqa: E402
+from endovo.atomic import write_folder_atomically  # noqa: E402
 from bench.environment import describe_machine  # noqa: E402
 from bench.report.checks import consistency_notes, failure_notes, missing_rpe_notes  # noqa: E402
 from bench.report.core import MethodRun, ReportError, representatives  # noqa: E402
@@ -94,7 +94,7 @@ def build_report(tracking_uri: str, study: str, out_dir: Path, *, experiment: st
                             loss_notes=loss_notes, notes=notes, figures=[], machine=describe_machine(),
                             seed_summary=seed_summary, seed_ate=seed_statistics(ate, runs, list(ate.columns)))
     draw = figure_drawer(primary, runs, lengths, tracks, sequences, history, dpi)
-    write_atomically(out_dir, lambda built: _write_files(built, frame, history, draw, content))
+    write_folder_atomically(out_dir, lambda built: _write_files(built, frame, history, draw, content))
     result = ReportResult(out_dir=out_dir, report_md=out_dir / "report.md", metrics_csv=out_dir / "metrics.csv",
                           figures={name: out_dir / name for name in content.figures}, runs=runs, summary=summary,
                           lengths_mm=lengths, notes=loss_notes + notes, seed_summary=seed_summary)

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
 import uuid
 from pathlib import Path
@@ -25,6 +24,7 @@ import cv2
 import numpy as np
 import yaml
 
+from endovo.atomic import replace_folder
 from endovo.camera import CameraModel
 from endovo.data.errors import DatasetError
 from endovo.data.sequence import FileFrames, Sequence
@@ -140,13 +140,7 @@ class SequenceWriter:
         }
         meta["content_digest"] = content_digest(self.tmp_dir)
         (self.tmp_dir / META_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
-        if self.final_dir.exists():
-            trash = self.final_dir.parent / f".{self.final_dir.name}.old-{uuid.uuid4().hex[:8]}"
-            os.replace(self.final_dir, trash)
-            os.replace(self.tmp_dir, self.final_dir)
-            shutil.rmtree(trash, ignore_errors=True)
-        else:
-            os.replace(self.tmp_dir, self.final_dir)
+        replace_folder(self.tmp_dir, self.final_dir)
         self.committed = True
         return self.final_dir
 

@@ -9,7 +9,6 @@ DataLoader workers and later runs share them without decoding again.
 from __future__ import annotations
 
 import os
-import uuid
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Literal
@@ -20,6 +19,7 @@ import torch
 from torch.utils.data import Dataset
 from tqdm import tqdm
 
+from endovo.atomic import write_file_atomically
 from endovo.data.format import read_sequence
 from endovo.data.sequence import FrameStore, Sequence
 from endovo.geometry import relative_poses, translations_quaternions_from_poses
@@ -233,15 +233,14 @@ class SequenceWindows(Dataset):
             self._cache_files[(i, kind)] = path
             return cached
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.parent / f".{path.name}.{os.getpid()}-{uuid.uuid4().hex[:8]}.tmp"
-        try:  # decode straight into the file so that a long sequence is never held twice in memory
+
+        def decode(tmp: Path) -> None:  # straight into the file, so that a long sequence is never held twice in memory
             out = np.lib.format.open_memmap(tmp, mode="w+", dtype=dtype, shape=shape)
             self._decode_into(i, kind, out, bar)
             out.flush()
             del out
-            os.replace(tmp, path)  # atomic: concurrent workers never see a half-written cache file
-        finally:
-            tmp.unlink(missing_ok=True)
+
+        write_file_atomically(path, decode)  # atomic: concurrent workers never see a half-written cache file
         self._cache_files[(i, kind)] = path
         return np.load(path, mmap_mode="r")
 

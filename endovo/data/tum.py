@@ -7,12 +7,12 @@ unnormalised quaternions; a benchmark has to, so the parsing is ours and the pos
 from __future__ import annotations
 
 import math
-import os
 import warnings
 from pathlib import Path
 
 import numpy as np
 
+from endovo.atomic import write_text_atomically
 from endovo.data.errors import DatasetError
 from endovo.geometry import poses_from_translations_quaternions, translations_quaternions_from_poses
 
@@ -84,7 +84,4 @@ def format_tum_trajectory(timestamps: np.ndarray, poses_wc: np.ndarray) -> str:
 
 def write_tum_trajectory(path: str | Path, timestamps: np.ndarray, poses_wc: np.ndarray) -> None:
     """Write a TUM file atomically (temporary file, then rename)."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(format_tum_trajectory(timestamps, poses_wc))
-    os.replace(tmp, path)
+    write_text_atomically(path, format_tum_trajectory(timestamps, poses_wc))

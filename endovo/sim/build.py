@@ -23,6 +23,7 @@ from typing import Any, Callable
 
 import cv2
 
+from endovo.atomic import write_text_atomically
 from endovo.data.format import PARTIAL_MARKER, SequenceWriter, is_complete, read_meta
 from endovo.sim.organ import Organ, make_organ
 from endovo.sim.sequence import SequenceSpec, render_frames
@@ -158,9 +159,7 @@ def write_indexes(data_root: Path, specs: list[SequenceSpec]) -> list[Path]:
             stale.unlink(missing_ok=True)
         text = json.dumps(index, indent=2) + "\n"
         if not path.is_file() or path.read_text() != text:  # an unchanged dataset leaves its files untouched
-            tmp = path.with_name(f".index.json.tmp-{os.getpid()}")
-            tmp.write_text(text)
-            os.replace(tmp, path)
+            write_text_atomically(path, text)
         written.append(path)
     return written
 
