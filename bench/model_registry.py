@@ -1,0 +1,64 @@
+"""Rebuilding a trained model from the configuration stored in its checkpoint, without executing anything
+the file names.
+
+A checkpoint is data a user hands us (a file, or an artifact from an MLflow server without authentication), so
+its `model_config` must never reach Hydra's `instantiate`: a `_target_` read from the file could name any
+importable callable (`pathlib.Path.write_text`, `shutil.copy`). Here the `_target_` only selects one of the
+project's own model builders by name, and every keyword must be a parameter of that builder holding plain
+numbers, strings, booleans or lists of them.
+"""
+
+from __future__ import annotations
+
+import inspect
+import os
+from collections.abc import Callable
+from typing import Any
+
+from torch import nn
+
+from baselines.cnn_regressors import googlenet_pose, resnet50_pose
+from endovo.data.errors import DatasetError
+from endovo.models.endovo_net import EndoVO
+
+MODEL_BUILDERS: dict[str, Callable[..., nn.Module]] = {
+    "endovo.models.endovo_net.EndoVO": EndoVO,
+    "baselines.cnn_regressors.googlenet_pose": googlenet_pose,
+    "baselines.cnn_regressors.resnet50_pose": resnet50_pose,
+}
+# a checkpoint carries its own weights: a path to other weights read out of the file is never followed
+IGNORED_KEYS = ("weights_path",)
+
+
+def _plain(value: Any) -> bool:
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return True
+    return isinstance(value, (list, tuple)) and all(_plain(v) for v in value)
+
+
+def model_from_config(config: Any, path: str | os.PathLike[str]) -> nn.Module:
+    """The untrained model a checkpoint's `model_config` describes (its weights are loaded by the caller).
+
+    Raises DatasetError naming the file for a target outside MODEL_BUILDERS, an unknown keyword or a value
+    that is not plain data; nothing is imported or called on the file's say-so."""
+    if not isinstance(config, dict):
+        raise DatasetError(path, f"model_config is {type(config).__name__}, expected a mapping")
+    target = config.get("_target_")
+    builder = MODEL_BUILDERS.get(target) if isinstance(target, str) else None
+    if builder is None:
+        raise DatasetError(path, f"model_config._target_ {target!r} is not one of the project's models "
+                                 f"({', '.join(sorted(MODEL_BUILDERS))}); refusing to build it")
+    parameters = inspect.signature(builder).parameters
+    kwargs = {}
+    for key, value in config.items():
+        if key == "_target_" or key in IGNORED_KEYS:
+            continue
+        if key.startswith("_") or key not in parameters:
+            raise DatasetError(path, f"model_config.{key}: not a parameter of {target}")
+        if not _plain(value):
+            raise DatasetError(path, f"model_config.{key}: {type(value).__name__} is not plain data")
+        kwargs[key] = value
+    try:
+        return builder(**kwargs)
+    except (TypeError, ValueError) as exc:
+        raise DatasetError(path, f"model_config does not build {target}: {exc}") from None
