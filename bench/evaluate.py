@@ -233,7 +233,7 @@ def run_learned(spec: dict[str, Any], name: str, tests: list[TestSequence], trai
     symmetric = spec.get("time_symmetric", False)
     if not isinstance(symmetric, bool):
         raise ConfigError(f"config key methods.{name}.time_symmetric: expected true or false, got {symmetric!r}")
-    output.tags["time_symmetric"] = str(symmetric).lower()
+    output.tags[schema.TAG_TIME_SYMMETRIC] = str(symmetric).lower()
     for index, test in enumerate(tqdm(tests, desc=f"{name}", unit="seq", leave=False, disable=not progress)):
         prediction = predict_relative_poses(model, np.asarray(frames.rgbd(index)), state["mean"],
                                             float(state["translation_scale"]), reset_every=reset_every,

@@ -1,10 +1,15 @@
 """The names runs are tracked under in MLflow: one place for every metric, tag, param, artifact and run type
 that one entry point writes and another reads back.
 
-endovo-evaluate (bench/evaluate.py) writes the evaluation runs; endovo-report (bench/report/) and the beta
-sweep's report (bench/sweep_report.py) read them, and the training metrics of bench/train.py. A name changed
-here changes on both sides, so a report can never look for a key the evaluation stopped writing. Plain
-constants only: importing this module loads nothing (no MLflow, no Hydra).
+endovo-train (bench/train.py) writes the training runs, bench/tracking.py the tags every run has, bench/sweep.py
+a sweep's parent run and its jobs' tags, endovo-evaluate (bench/evaluate.py) the evaluation runs; endovo-report
+(bench/report/) and the beta sweep's report (bench/sweep_report.py) read them back. A name changed here changes
+on both sides, so a report can never look for a key the evaluation stopped writing. Plain constants only:
+importing this module loads nothing (no MLflow, no Hydra).
+
+Naming: metrics are `<phase>/<quantity>[_<unit>]` (phase train, val or eval; `eval/ate_rmse_mm`), constants
+PHASE_QUANTITY; tags and params are snake_case (TAG_*, PARAM_*; a param of the logged config keeps its dotted
+config key, `loss.beta`); artifacts are file or folder names (*_JSON, *_CSV, *_DIR); run types RUN_TYPE_*.
 """
 
 from __future__ import annotations
@@ -28,14 +33,18 @@ TAG_SEED = "seed"                        # training seed (str of an int); evalua
 TAG_TRAINING_RUN_ID = "training_run_id"  # the training run a learned method's evaluation used
 TAG_PROFILE = "profile"
 TAG_GIT_COMMIT = "git_commit"
+TAG_GIT_DIRTY = "git_dirty"              # "true" when the working tree had uncommitted changes
+TAG_VERSION_PREFIX = "version."          # version.<package>: the installed version of each tracked package
 TAG_DATASET_DIGEST = "dataset_digest"
 TAG_CHECKPOINT = "checkpoint"
 TAG_LSTM_RESET_EVERY = "lstm_reset_every"
 TAG_VOCABULARY = "vocabulary"
 TAG_IMPORT_PATH = "import_path"
 TAG_IMPORT_FORMAT = "format"
-TAG_TRAINING_KEY = "training_key"
-TAG_OVERRIDES = "overrides"
+TAG_TIME_SYMMETRIC = "time_symmetric"   # evaluation of a learned method: "true" / "false"
+TAG_TRAINING_KEY = "training_key"        # training: hash of what shapes the weights (a FINISHED run is reused)
+TAG_OVERRIDES = "overrides"              # training and sweeps: the command-line overrides of the Hydra job
+TAG_STOPPED_EARLY = "stopped_early"      # training: "true" when patience ended it
 TAG_ERROR = "error"                      # why a sweep job failed
 # the beta sweep (bench/sweep.py writes the sweep tags, bench/sweep_report.py the evaluation's)
 TAG_SWEEP_ID = "sweep_id"
@@ -43,6 +52,13 @@ TAG_SWEEP_PARENT_RUN_ID = "sweep_parent_run_id"
 TAG_SWEEP_STUDY = "sweep_report_study"
 TAG_BETA = "beta"
 TAG_MLFLOW_PARENT_RUN_ID = "mlflow.parentRunId"
+TAG_SWEEP_JOB = "sweep_job"              # a sweep job's number (Hydra's job.num)
+TAG_JOB_STATUS = "job_status"            # a sweep job's outcome (Hydra's JobStatus name)
+TAG_JOBS_TOTAL = "jobs_total"            # sweep parent: how many jobs ran
+TAG_JOBS_FAILED = "jobs_failed"          # sweep parent: how many of them failed
+TAG_LAUNCHER = "launcher"                # sweep parent: the Hydra launcher's class name
+TAG_SWEEPER = "sweeper"                  # sweep parent: the Hydra sweeper's class name
+TAG_SWEEP_DIR = "sweep_dir"              # sweep parent: Hydra's sweep folder
 
 # --- params -----------------------------------------------------------------------------------------------------
 
@@ -53,6 +69,15 @@ PARAM_ALIGNMENTS = "alignments"          # evaluation
 PARAM_TEST_SEQUENCES = "test_sequences"  # evaluation
 PARAM_PROFILE = "profile"                # evaluation
 PARAM_SOURCE_PREFIX = "source."          # report: source.<method> = the evaluation run it used
+PARAM_CHECKPOINT_DIR = "resolved.checkpoint_dir"  # training: where its checkpoints are written
+PARAM_TRAIN_SEQUENCES = "train_sequences"  # training: how many sequences it trained on
+PARAM_VAL_SEQUENCES = "val_sequences"    # training: how many it validated on
+
+
+def param_preprocess_mean(channel: str) -> str:
+    """training: the training set's mean of one input channel (r, g, b or d), e.g. `preprocess.mean_r`."""
+    return f"preprocess.mean_{channel}"
+
 
 # --- evaluation metrics (means over the test sequences, under the method's own alignment) ------------------------
 
@@ -89,13 +114,31 @@ VAL_MEAN_MOTION_LOSS_Q = "val/mean_motion_loss_q"
 TRAIN_BETA_FINAL = "train/beta_final"
 TRAIN_BEST_EPOCH = "train/best_epoch"
 
+
+def val_r2(component: str) -> str:
+    """Per epoch: validation R^2 of one pose component (tx ty tz qx qy qz), e.g. `val/r2_tx`."""
+    return f"val/r2_{component}"
+
+
+def val_best_r2(component: str) -> str:
+    """Once: the best epoch's validation R^2 of one pose component, e.g. `val/best_r2_tx`."""
+    return f"val/best_r2_{component}"
+
+
 # --- artifacts --------------------------------------------------------------------------------------------------
 
 METRICS_CSV = "metrics.csv"              # evaluation: the tidy rows of endovo.evaluate.FRAME_COLUMNS
 SEQUENCES_JSON = "sequences.json"        # evaluation: {"errors": {sequence: message}, "stats": {...}}
 TRAJECTORIES_DIR = "trajectories"        # evaluation: trajectories/<sequence>.txt (TUM), the estimates
 GROUND_TRUTH_DIR = "ground_truth"        # evaluation: ground_truth/<sequence>.txt (TUM)
-BEST_CHECKPOINT = "checkpoints/best.pt"  # training: the checkpoint a learned method is evaluated from
+CHECKPOINTS_DIR = "checkpoints"          # training: the best checkpoint's folder
+BEST_CHECKPOINT_FILE = "best.pt"         # training: the best checkpoint (endovo.train writes it in checkpoint_dir)
+BEST_CHECKPOINT = f"{CHECKPOINTS_DIR}/{BEST_CHECKPOINT_FILE}"  # training: what a learned method is evaluated from
+HISTORY_JSON = "history.json"            # training: {"history": [one endovo.train.EpochRecord per epoch]}
+PREPROCESS_MEAN_JSON = "preprocess_mean.json"  # training: {"mean_rgbd": [r, g, b, d]}
+CONFIG_YAML = "config.yaml"              # training: the resolved config (bench.tracking.log_config)
+SWEEP_SUMMARY_JSON = "sweep_summary.json"  # sweep parent (and <sweep dir>/): every job, its status and error
+SWEEP_SUMMARY_MD = "sweep_summary.md"    # sweep parent: the same as a Markdown table
 
 
 def trajectory_artifact(sequence: str) -> str:

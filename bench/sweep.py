@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlparse
 
+from bench import schema
 from bench.tracking import PARENT_RUN_ENV, SWEEP_ID_ENV, ensure_experiment, standard_tags, tracking_uri
 
 import mlflow  # noqa: E402  (after bench.tracking: telemetry off before mlflow loads)
@@ -55,8 +56,8 @@ from bench.failures import JobError  # noqa: E402
 
 log = logging.getLogger(__name__)
 
-SUMMARY_JSON = "sweep_summary.json"
-SUMMARY_MD = "sweep_summary.md"
+SUMMARY_JSON = schema.SWEEP_SUMMARY_JSON
+SUMMARY_MD = schema.SWEEP_SUMMARY_MD
 ERROR_CHARS = 4000  # of a job's error message kept in its `error` tag (MLflow tags hold 8000)
 SEQUENTIAL_LAUNCHER = "hydra._internal.core_plugins.basic_launcher.BasicLauncher"
 JOBLIB_LAUNCHER = "hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher"
@@ -147,7 +148,7 @@ def child_runs(uri: str, parent_run_id: str) -> list[Run]:
     """Every run whose `mlflow.parentRunId` is the parent, in every experiment (a sweep may span several)."""
     mlflow.set_tracking_uri(uri)
     return mlflow.search_runs(
-        filter_string=f"tags.mlflow.parentRunId = '{parent_run_id}'",
+        filter_string=f"tags.{schema.TAG_MLFLOW_PARENT_RUN_ID} = '{parent_run_id}'",
         search_all_experiments=True,
         output_format="list",
         order_by=["attributes.start_time ASC"],
@@ -156,7 +157,7 @@ def child_runs(uri: str, parent_run_id: str) -> list[Run]:
 
 def _job_number(run: Run) -> int:
     try:
-        return int(run.data.tags.get("sweep_job", ""))
+        return int(run.data.tags.get(schema.TAG_SWEEP_JOB, ""))
     except ValueError:
         return sys.maxsize
 
@@ -165,7 +166,7 @@ def summarise(parent_run_id: str, sweep_id: str, children: list[Run], completed:
     """What the sweep's summary says: every job, its status and, when it failed, why."""
     jobs = []
     ordered = sorted(children, key=lambda r: (_job_number(r), r.info.start_time or 0))
-    split = [run.data.tags.get("overrides", "").split() for run in ordered]
+    split = [run.data.tags.get(schema.TAG_OVERRIDES, "").split() for run in ordered]
     common = set.intersection(*map(set, split)) if len(split) > 1 else set()
     for run, overrides in zip(ordered, split):
         tags = run.data.tags
@@ -173,11 +174,11 @@ def summarise(parent_run_id: str, sweep_id: str, children: list[Run], completed:
             {
                 "job": None if _job_number(run) == sys.maxsize else _job_number(run),
                 "label": " ".join(o for o in overrides if o not in common),  # what sets this job apart
-                "overrides": tags.get("overrides", ""),
+                "overrides": tags.get(schema.TAG_OVERRIDES, ""),
                 "run_id": run.info.run_id,
                 "status": run.info.status,
-                "error": tags.get("error") if run.info.status != "FINISHED" else None,
-                "objective": run.data.metrics.get("val/best_loss"),
+                "error": tags.get(schema.TAG_ERROR) if run.info.status != "FINISHED" else None,
+                "objective": run.data.metrics.get(schema.VAL_BEST_LOSS),
             }
         )
     failed = [job for job in jobs if job["status"] != "FINISHED"]
@@ -269,12 +270,14 @@ class MlflowSweepCallback(Callback):
         overrides = task_overrides(config)
         tags = standard_tags(_select(config, "method"), _select(config, "profile.name"), None)
         tags.update(
-            run_type="sweep",
-            sweep_id=self.sweep_id,
-            overrides=" ".join(overrides),
-            launcher=str(OmegaConf.select(config, "hydra.launcher._target_")).rsplit(".", 1)[-1],
-            sweeper=str(OmegaConf.select(config, "hydra.sweeper._target_")).rsplit(".", 1)[-1],
-            sweep_dir=self.sweep_dir,
+            {
+                schema.TAG_RUN_TYPE: schema.RUN_TYPE_SWEEP,
+                schema.TAG_SWEEP_ID: self.sweep_id,
+                schema.TAG_OVERRIDES: " ".join(overrides),
+                schema.TAG_LAUNCHER: str(OmegaConf.select(config, "hydra.launcher._target_")).rsplit(".", 1)[-1],
+                schema.TAG_SWEEPER: str(OmegaConf.select(config, "hydra.sweeper._target_")).rsplit(".", 1)[-1],
+                schema.TAG_SWEEP_DIR: self.sweep_dir,
+            }
         )
         client = MlflowClient(uri)
         parent = client.create_run(self.experiment_id, tags=tags, run_name=f"sweep-{self.sweep_id}")
@@ -304,14 +307,14 @@ class MlflowSweepCallback(Callback):
         children = child_runs(self.uri, self.parent_run_id)
         for run in children:
             if run.info.status == "RUNNING":  # its process died without ending it; the sweep is over
-                client.set_tag(run.info.run_id, "error", "the job's process ended without ending its run")
+                client.set_tag(run.info.run_id, schema.TAG_ERROR, "the job's process ended without ending its run")
                 client.set_terminated(run.info.run_id, "FAILED")
         children = child_runs(self.uri, self.parent_run_id)
         summary = summarise(self.parent_run_id, self.sweep_id, children, completed)
         client.log_dict(self.parent_run_id, summary, SUMMARY_JSON)
         client.log_text(self.parent_run_id, summary_markdown(summary), SUMMARY_MD)
-        client.set_tag(self.parent_run_id, "jobs_total", str(summary["jobs_total"]))
-        client.set_tag(self.parent_run_id, "jobs_failed", str(summary["jobs_failed"]))
+        client.set_tag(self.parent_run_id, schema.TAG_JOBS_TOTAL, str(summary["jobs_total"]))
+        client.set_tag(self.parent_run_id, schema.TAG_JOBS_FAILED, str(summary["jobs_failed"]))
         client.set_terminated(self.parent_run_id, summary["status"])
         if self.sweep_dir and self.sweep_dir != "unknown":
             Path(self.sweep_dir).mkdir(parents=True, exist_ok=True)
@@ -343,7 +346,7 @@ class MlflowSweepCallback(Callback):
             log.warning(f"could not record job {config.hydra.job.num} of sweep {self.sweep_id} in MLflow: {exc}")
 
     def _is_child(self, client: MlflowClient, run_id: str) -> bool:
-        return client.get_run(run_id).data.tags.get("mlflow.parentRunId") == self.parent_run_id
+        return client.get_run(run_id).data.tags.get(schema.TAG_MLFLOW_PARENT_RUN_ID) == self.parent_run_id
 
     def record_job(self, config: DictConfig, job_return: JobReturn) -> str | None:
         """Tag the job's child run with its outcome; a job that failed before its run started gets a stand-in."""
@@ -360,20 +363,20 @@ class MlflowSweepCallback(Callback):
             return None
         if run_id is None:
             tags = {
-                "mlflow.parentRunId": self.parent_run_id,
-                "sweep_id": str(self.sweep_id),
-                "overrides": " ".join(overrides),
-                "run_type": "training",
-                "method": _select(config, "method"),
-                "profile": _select(config, "profile.name"),
+                schema.TAG_MLFLOW_PARENT_RUN_ID: self.parent_run_id,
+                schema.TAG_SWEEP_ID: str(self.sweep_id),
+                schema.TAG_OVERRIDES: " ".join(overrides),
+                schema.TAG_RUN_TYPE: schema.RUN_TYPE_TRAINING,
+                schema.TAG_METHOD: _select(config, "method"),
+                schema.TAG_PROFILE: _select(config, "profile.name"),
             }
             run_id = client.create_run(self.experiment_id, tags=tags, run_name=f"job{number}-failed").info.run_id
             params = [Param(k, v) for k, v in sorted(job_params(overrides).items())]
             if params:
                 client.log_batch(run_id, params=params)
             client.set_terminated(run_id, "FAILED")
-        client.set_tag(run_id, "sweep_job", number)
-        client.set_tag(run_id, "job_status", job_return.status.name)
+        client.set_tag(run_id, schema.TAG_SWEEP_JOB, number)
+        client.set_tag(run_id, schema.TAG_JOB_STATUS, job_return.status.name)
         if failed:
-            client.set_tag(run_id, "error", describe_failure(job_return))
+            client.set_tag(run_id, schema.TAG_ERROR, describe_failure(job_return))
         return run_id

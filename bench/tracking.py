@@ -21,6 +21,7 @@ import mlflow  # noqa: E402
 from mlflow.tracking import MlflowClient  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
+from bench import schema
 from bench.environment import git_commit
 from bench.paths import PROJECT_ROOT
 
@@ -71,20 +72,20 @@ def package_versions() -> dict[str, str]:
     versions = {}
     for package in PACKAGES:
         try:
-            versions[f"version.{package}"] = importlib.metadata.version(package)
+            versions[f"{schema.TAG_VERSION_PREFIX}{package}"] = importlib.metadata.version(package)
         except importlib.metadata.PackageNotFoundError:
-            versions[f"version.{package}"] = "not installed"
+            versions[f"{schema.TAG_VERSION_PREFIX}{package}"] = "not installed"
     return versions
 
 
 def standard_tags(method: str, profile: str, dataset_digest: str | None) -> dict[str, str]:
     commit, dirty = git_commit()
     return {
-        "method": method,
-        "profile": profile,
-        "git_commit": commit,
-        "git_dirty": str(dirty).lower(),
-        "dataset_digest": dataset_digest or "unknown",
+        schema.TAG_METHOD: method,
+        schema.TAG_PROFILE: profile,
+        schema.TAG_GIT_COMMIT: commit,
+        schema.TAG_GIT_DIRTY: str(dirty).lower(),
+        schema.TAG_DATASET_DIGEST: dataset_digest or "unknown",
         **package_versions(),
     }
 
@@ -94,9 +95,9 @@ def sweep_tags() -> dict[str, str]:
     parent = os.environ.get(PARENT_RUN_ENV)
     if not parent:
         return {}
-    tags = {"mlflow.parentRunId": parent}
+    tags = {schema.TAG_MLFLOW_PARENT_RUN_ID: parent}
     if os.environ.get(SWEEP_ID_ENV):
-        tags["sweep_id"] = os.environ[SWEEP_ID_ENV]
+        tags[schema.TAG_SWEEP_ID] = os.environ[SWEEP_ID_ENV]
     return tags
 
 
@@ -107,7 +108,7 @@ def log_config(cfg: DictConfig) -> None:
     items = sorted(params.items())
     for start in range(0, len(items), PARAM_BATCH):
         mlflow.log_params(dict(items[start : start + PARAM_BATCH]))
-    mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
+    mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), schema.CONFIG_YAML)
 
 
 class _Terminated(KeyboardInterrupt):

@@ -20,6 +20,7 @@ import torch
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 
+from bench import schema
 from bench.config import ConfigError, build, value
 from bench.data_location import data_root as configured_data_root
 from bench.data_location import dataset_digest, split_folders
@@ -92,22 +93,22 @@ def train_config(cfg: DictConfig, checkpoint_dir: Path) -> TrainConfig:
 
 
 class MlflowEpochLogger:
-    """Per-epoch metrics under the names the README documents (step = epoch)."""
+    """Per-epoch metrics under bench/schema.py's names, which the README documents (step = epoch)."""
 
     def on_epoch(self, record: EpochRecord, is_best: bool) -> None:
         mlflow.log_metrics(
             {
-                "train/loss": record.train_loss,
-                "train/loss_t": record.train_loss_t,
-                "train/loss_q": record.train_loss_q,
-                "val/loss": record.val_loss,
-                "val/loss_t": record.val_loss_t,
-                "val/loss_q": record.val_loss_q,
-                "train/lr": record.learning_rate,
-                "train/beta": record.beta,
-                "train/pairs_per_s": record.samples_per_s,
-                "val/selection_score": record.selection_score,
-                **{f"val/r2_{name}": r2 for name, r2 in record.val_r2.items() if math.isfinite(r2)},
+                schema.TRAIN_LOSS: record.train_loss,
+                schema.TRAIN_LOSS_T: record.train_loss_t,
+                schema.TRAIN_LOSS_Q: record.train_loss_q,
+                schema.VAL_LOSS: record.val_loss,
+                schema.VAL_LOSS_T: record.val_loss_t,
+                schema.VAL_LOSS_Q: record.val_loss_q,
+                schema.TRAIN_LR: record.learning_rate,
+                schema.TRAIN_BETA: record.beta,
+                schema.TRAIN_PAIRS_PER_S: record.samples_per_s,
+                schema.VAL_SELECTION_SCORE: record.selection_score,
+                **{schema.val_r2(name): r2 for name, r2 in record.val_r2.items() if math.isfinite(r2)},
             },
             step=record.epoch,
         )
@@ -127,22 +128,22 @@ def relative_score(result: TrainResult) -> float:
 def log_result(result: TrainResult, mean: torch.Tensor) -> None:
     mlflow.log_metrics(
         {
-            "val/best_relative_score": relative_score(result),
-            "val/best_loss": result.best_val_loss,
-            "val/mean_motion_loss": result.mean_motion_val_loss,
-            "val/mean_motion_loss_t": result.mean_motion_val_loss_t,
-            "val/mean_motion_loss_q": result.mean_motion_val_loss_q,
-            "train/beta_final": result.beta_final,
-            "train/best_epoch": result.best_epoch,
-            **{f"val/best_r2_{name}": r2 for name, r2 in result.history[result.best_epoch - 1].val_r2.items()
+            schema.VAL_BEST_RELATIVE_SCORE: relative_score(result),
+            schema.VAL_BEST_LOSS: result.best_val_loss,
+            schema.VAL_MEAN_MOTION_LOSS: result.mean_motion_val_loss,
+            schema.VAL_MEAN_MOTION_LOSS_T: result.mean_motion_val_loss_t,
+            schema.VAL_MEAN_MOTION_LOSS_Q: result.mean_motion_val_loss_q,
+            schema.TRAIN_BETA_FINAL: result.beta_final,
+            schema.TRAIN_BEST_EPOCH: result.best_epoch,
+            **{schema.val_best_r2(name): r2 for name, r2 in result.history[result.best_epoch - 1].val_r2.items()
                if math.isfinite(r2)},
         }
     )
-    mlflow.log_params({f"preprocess.mean_{c}": f"{float(m):.6f}" for c, m in zip("rgbd", mean.tolist())})
-    mlflow.log_dict({"mean_rgbd": [float(m) for m in mean.tolist()]}, "preprocess_mean.json")
-    mlflow.log_dict({"history": [asdict(r) for r in result.history]}, "history.json")
-    mlflow.log_artifact(str(result.best_checkpoint), artifact_path="checkpoints")
-    mlflow.set_tag("stopped_early", str(result.stopped_early).lower())
+    mlflow.log_params({schema.param_preprocess_mean(c): f"{float(m):.6f}" for c, m in zip("rgbd", mean.tolist())})
+    mlflow.log_dict({"mean_rgbd": [float(m) for m in mean.tolist()]}, schema.PREPROCESS_MEAN_JSON)
+    mlflow.log_dict({"history": [asdict(r) for r in result.history]}, schema.HISTORY_JSON)
+    mlflow.log_artifact(str(result.best_checkpoint), artifact_path=schema.CHECKPOINTS_DIR)
+    mlflow.set_tag(schema.TAG_STOPPED_EARLY, str(result.stopped_early).lower())
 
 
 def job_overrides() -> str:
@@ -158,7 +159,7 @@ def finished_training(uri: str, experiment: str, key: str) -> Any:
     found = client.get_experiment_by_name(experiment)
     if found is None:
         return None
-    runs = client.search_runs([found.experiment_id], filter_string=f"attributes.status = 'FINISHED' and tags.training_key = '{key}'",
+    runs = client.search_runs([found.experiment_id], filter_string=f"attributes.status = 'FINISHED' and tags.{schema.TAG_TRAINING_KEY} = '{key}'",
                               order_by=["attributes.start_time DESC"], max_results=1)
     return runs[0] if runs else None
 
@@ -167,13 +168,13 @@ def reused_summary(run: Any, uri: str) -> dict[str, Any]:
     metrics = run.data.metrics
     return {
         "run_id": run.info.run_id,
-        "method": run.data.tags.get("method"),
-        "best_epoch": int(metrics.get("train/best_epoch", 0)),
-        "best_val_loss": float(metrics.get("val/best_loss", float("nan"))),
-        "mean_motion_val_loss": float(metrics.get("val/mean_motion_loss", float("nan"))),
-        "beta_final": float(metrics.get("train/beta_final", float("nan"))),
-        "best_relative_score": float(metrics.get("val/best_relative_score", float("nan"))),
-        "best_checkpoint": run.data.params.get("resolved.checkpoint_dir", "") + "/best.pt",
+        "method": run.data.tags.get(schema.TAG_METHOD),
+        "best_epoch": int(metrics.get(schema.TRAIN_BEST_EPOCH, 0)),
+        "best_val_loss": float(metrics.get(schema.VAL_BEST_LOSS, float("nan"))),
+        "mean_motion_val_loss": float(metrics.get(schema.VAL_MEAN_MOTION_LOSS, float("nan"))),
+        "beta_final": float(metrics.get(schema.TRAIN_BETA_FINAL, float("nan"))),
+        "best_relative_score": float(metrics.get(schema.VAL_BEST_RELATIVE_SCORE, float("nan"))),
+        "best_checkpoint": run.data.params.get(schema.PARAM_CHECKPOINT_DIR, "") + "/" + schema.BEST_CHECKPOINT_FILE,
         "tracking_uri": uri,
         "reused": True,
     }
@@ -212,13 +213,15 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     run_id = run_id_file.read_text().strip() if config.resume and run_id_file.is_file() else None
     digest = dataset_digest(train_dirs + val_dirs)
     tags = standard_tags(str(value(cfg, "method")), str(value(cfg, "profile.name")), digest)
-    tags.update(training_key=training_key(cfg), run_type="training", overrides=job_overrides(), seed=str(int(value(cfg, "seed"))))
+    tags.update({schema.TAG_TRAINING_KEY: training_key(cfg), schema.TAG_RUN_TYPE: schema.RUN_TYPE_TRAINING,
+                 schema.TAG_OVERRIDES: job_overrides(), schema.TAG_SEED: str(int(value(cfg, "seed")))})
     with tracked_run(uri, str(value(cfg, "tracking.experiment")), f"{value(cfg, 'method')}-{checkpoint_dir.name}", tags, run_id) as active:
         checkpoint_dir.mkdir(parents=True, exist_ok=True)
         run_id_file.write_text(active.info.run_id)
         if run_id is None:
             log_config(cfg)
-            mlflow.log_params({"resolved.checkpoint_dir": str(checkpoint_dir), "train_sequences": len(train_dirs), "val_sequences": len(val_dirs)})
+            mlflow.log_params({schema.PARAM_CHECKPOINT_DIR: str(checkpoint_dir), schema.PARAM_TRAIN_SEQUENCES: len(train_dirs),
+                               schema.PARAM_VAL_SEQUENCES: len(val_dirs)})
         extra = {
             "model_config": OmegaConf.to_container(cfg.model, resolve=True),
             "preprocess": {**asdict(preprocess), "image_size": list(preprocess.image_size)},
