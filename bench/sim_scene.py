@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 from bench.config import build, compose_config
 from endovo.sim.plan import derive_seed
 from endovo.sim.sequence import SequenceSpec
@@ -37,7 +35,3 @@ def scene_spec(
         noise_seed=derive_seed(seed, domain, camera, trajectory, "noise"),
         num_frames=frames,
     )
-
-
-def with_frames(spec: SequenceSpec, frames: int) -> SequenceSpec:
-    return replace(spec, num_frames=frames)

@@ -63,8 +63,9 @@ TABLE = "rmse_vs_beta.csv"
 FIGURE = "rmse_vs_beta.png"
 REPORT = "report.md"
 STUDY_TAG = schema.TAG_SWEEP_STUDY
-# train overrides that the evaluation needs too (the same data and caches)
-SHARED_KEYS = ("data_root", "data_seed", "cache_dir", "progress", "data")
+# top-level config keys whose train overrides the evaluation is given too, so that it scores the same data with
+# the same caches (not bench/reproduce.py's SHARED_KEYS, its arguments for every stage)
+DATA_OVERRIDE_KEYS = ("data_root", "data_seed", "cache_dir", "progress", "data")
 COLUMNS = ["beta", "beta_value", "status", "beta_final", "val_best_loss", "ate_rmse_mm", "length_mm",
            "rpe_t_rmse_mm", "rpe_r_rmse_deg", "training_run_id", "evaluation_run_id", "error"]
 
@@ -86,9 +87,9 @@ def plain_overrides(overrides: list[str]) -> list[str]:
     return [text for text, o in zip(overrides, parsed) if not o.is_sweep_override()]
 
 
-def shared_overrides(overrides: list[str]) -> list[str]:
+def data_overrides(overrides: list[str]) -> list[str]:
     """The train overrides that name the data (so the evaluation scores the same test organs)."""
-    return [o for o in plain_overrides(overrides) if o.split("=", 1)[0].lstrip("+").split(".", 1)[0] in SHARED_KEYS]
+    return [o for o in plain_overrides(overrides) if o.split("=", 1)[0].lstrip("+").split(".", 1)[0] in DATA_OVERRIDE_KEYS]
 
 
 def generate_data(experiment: str, profile: str, overrides: list[str]) -> None:
@@ -441,7 +442,7 @@ def main(argv: list[str] | None = None) -> int:
         except SweepReportError:
             raise SweepReportError(f"endovo-train -m exited with {status} before its sweep started") from None
         MlflowClient(uri).set_tag(parent.info.run_id, STUDY_TAG, study)
-        failures = evaluate_children(parent, uri, args.profile, study, work_dir, shared_overrides(args.overrides) + args.eval)
+        failures = evaluate_children(parent, uri, args.profile, study, work_dir, data_overrides(args.overrides) + args.eval)
         frame = build_report(uri, parent.info.run_id, out_dir, study, args.length_mm)
     except (SweepReportError, ConfigError) as exc:
         print(f"sweep-beta: error: {exc}", file=sys.stderr)

@@ -1,6 +1,6 @@
 """Trajectory metrics through evo: association, APE, RPE over path lengths, coverage, and tidy tables.
 
-Nothing here re-implements a metric (DESIGN.md): timestamps are associated by `evo.core.sync`, alignment is
+Nothing here re-implements a metric (docs/architecture.md, "Conventions"): timestamps are associated by `evo.core.sync`, alignment is
 evo's Umeyama (`PoseTrajectory3D.align`), errors come from `evo.core.metrics.APE` / `RPE`, and unit changes go
 through evo's `change_unit`. This module only chooses the options, checks the inputs so that a failure names the
 sequence, and shapes the numbers for reports and MLflow. It imports neither Hydra nor MLflow.
@@ -12,8 +12,9 @@ Choices, each stated in the result:
   relative tolerance (`--delta_unit m --all_pairs --pairs_from_reference`): a method whose scale is wrong must
   not be judged on different stretches of the sequence than one whose scale is right;
 - coverage counts ground-truth frames that received an estimate, so frames a method lost stay visible.
-Metric names in the tidy table are chosen so that `eval/{metric}_{unit}` gives the MLflow names of DESIGN.md
-(`eval/ate_rmse_mm`, `eval/rpe_t_rmse_mm` with the path length in mm as the step).
+Metric names in the tidy table are chosen so that `eval/{metric}_{unit}` gives the MLflow names of
+bench/schema.py (`eval/ate_rmse_mm`, `eval/rpe_t_rmse_mm` with the path length in mm as the step;
+docs/architecture.md, "Logged names").
 """
 
 from __future__ import annotations

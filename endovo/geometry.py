@@ -1,6 +1,6 @@
 """Poses, quaternions and their composition: the one place where poses are composed or inverted.
 
-Conventions (see DESIGN.md): a pose is a 4x4 homogeneous camera-to-world transform T_wc in metres;
+Conventions (docs/architecture.md, "Conventions"): a pose is a 4x4 homogeneous camera-to-world transform T_wc in metres;
 quaternions are stored x, y, z, w (TUM order), unit norm, canonicalised to w >= 0; the relative pose of
 frame k+1 is expressed in frame k, i.e. T_k,k+1 = inv(T_w,k) @ T_w,k+1.
 Rotation conversions go through scipy's Rotation rather than hand-written formulas.

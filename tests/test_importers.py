@@ -511,3 +511,20 @@ def test_real_ros_bag_pose_stamped(shared_data):
     evo_matches(trajectory, evo_trajectory, atol=1e-6)
     with pytest.raises(DatasetError, match=r"no topic '/lsd_slam/pose' in bag \(topics: ORB-SLAM, S-PTAM, groundt"):
         load_trajectory("lsd_slam_bag", bag)
+
+
+@pytest.mark.parametrize("name", sorted(IMPORTERS))
+def test_each_import_config_documents_an_evaluation_override_that_works(name):
+    """The usage line of conf/baseline/<format>.yaml composes into endovo-evaluate's config as a valid import method."""
+    from bench.config import compose_config
+    from bench.evaluate import method_specs
+
+    lines = [line for line in (CONF / f"{name}.yaml").read_text().splitlines() if line.startswith("#   endovo-evaluate '")]
+    assert len(lines) == 1, f"conf/baseline/{name}.yaml: no `endovo-evaluate '+methods.X=...'` usage line"
+    override = lines[0].split("'")[1]
+    method = override.split("=", 1)[0].removeprefix("+methods.")
+    cfg = compose_config("evaluate", ["profile=smoke", override, f"run_methods=[{method}]"])
+    spec = method_specs(cfg)[method]
+    assert spec["kind"] == "import" and spec["format"] == name and spec["alignment"] == "sim3"
+    assert "{sequence}" in spec["pattern"] and spec["path"].startswith("/")
+    assert set(spec.get("options") or {}) <= set(importer_options(name))

@@ -83,14 +83,3 @@ class OrbSlam3Baseline:
     def run(self, sequence_dir: str | Path, out_dir: str | Path, vocabulary: str | Path) -> SequenceResult:
         """One sequence; never raises for a failure of that sequence's run."""
         return run_sequence(sequence_dir, vocabulary, out_dir, self.extractor, self.timeout_s)
-
-    def run_all(
-        self,
-        sequence_dirs: Iterable[str | Path],
-        out_root: str | Path,
-        train_sequences: Iterable[str | Path],
-        cache_dir: str | Path,
-    ) -> list[SequenceResult]:
-        """Every sequence in turn, each into `out_root/<sequence name>/`, with one shared vocabulary."""
-        vocabulary = self.prepare_vocabulary(train_sequences, cache_dir)
-        return [self.run(d, Path(out_root) / Path(d).name, vocabulary) for d in sequence_dirs]

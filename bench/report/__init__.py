@@ -4,7 +4,7 @@
     endovo-report study=my-study tracking.uri=http://127.0.0.1:5000 lengths_mm=[10,50]
     python -m bench.report study=reproduce-cpu
 
-A report is never assembled from numbers held in memory (DESIGN.md): it reads the study's FINISHED evaluation
+A report is never assembled from numbers held in memory (docs/architecture.md, "Data flow"): it reads the study's FINISHED evaluation
 runs (tags `study`, `run_type=evaluation`; the latest run per `method` and training `seed`: a learned method
 trained per seed has a row per seed and the mean ± sample sd over its seeds), their `metrics.csv`,
 `trajectories/<sequence>.txt` and `ground_truth/<sequence>.txt` artifacts and, for learned methods, the

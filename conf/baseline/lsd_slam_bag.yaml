@@ -1,5 +1,9 @@
 # Import LSD-SLAM's poses from a ROS 1 bag recording of /lsd_slam/pose (geometry_msgs/PoseStamped).
-# baseline=lsd_slam_bag baseline.path=/path/to/recording.bag
+# Usage: a method of endovo-evaluate, one file per test sequence at <path>/<pattern> ({sequence}: the
+# sequence's name, also in string options), scored with Sim(3) unless `alignment:` says otherwise:
+#   endovo-evaluate '+methods.LSD-SLAM={kind: import, format: lsd_slam_bag, path: /runs/lsd, pattern: "{sequence}.bag"}'
+# This file lists the format's options and their defaults; as a whole (path: one file) it is what
+# baselines.importers.load_from_config reads.
 name: lsd_slam_bag
 kind: import
 format: lsd_slam_bag

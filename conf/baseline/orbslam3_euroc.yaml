@@ -1,5 +1,9 @@
 # Import an ORB-SLAM3 EuRoC-style trajectory (f_<name>.txt / kf_<name>.txt, nanosecond timestamps).
-# baseline=orbslam3_euroc baseline.path=/path/to/f_dataset-MH01_mono.txt
+# Usage: a method of endovo-evaluate, one file per test sequence at <path>/<pattern> ({sequence}: the
+# sequence's name, also in string options), scored with Sim(3) unless `alignment:` says otherwise:
+#   endovo-evaluate '+methods.ORB-SLAM3-EuRoC={kind: import, format: orbslam3_euroc, path: /runs/orbslam3, pattern: "f_{sequence}.txt"}'
+# This file lists the format's options and their defaults; as a whole (path: one file) it is what
+# baselines.importers.load_from_config reads.
 name: orbslam3_euroc
 kind: import
 format: orbslam3_euroc

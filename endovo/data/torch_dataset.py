@@ -140,9 +140,6 @@ class SequenceWindows(Dataset):
         """The sequence's content digest from meta.json (None for in-memory sequences)."""
         return self._entries[sequence_index].digest
 
-    def sequence_name(self, sequence_index: int) -> str:
-        return self._entries[sequence_index].name
-
     def output_size(self, sequence_index: int) -> tuple[int, int]:
         """(H, W) of the frames this dataset yields for one sequence."""
         return self.image_size if self.image_size is not None else self._entries[sequence_index].native_size
