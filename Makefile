@@ -27,6 +27,10 @@ setup: $(STAMP) ## Create .venv and install the project (editable) with the dev 
 test: $(STAMP) ## Fast test suite (sets up first if needed)
 	$(BIN)/python -m pytest -q
 
+lint: $(STAMP) ## ruff check and ruff format --check (configured in pyproject.toml); `ruff format` + `ruff check --fix` repair most
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
 test-full: $(STAMP) ## All tests, slow ones included
 	$(BIN)/python -m pytest -q -m ''
 
@@ -93,4 +97,4 @@ JOBS ?= 1
 sweep-beta: $(STAMP) ## Train EXPERIMENT at PROFILE for each loss.beta of BETAS (1,10,100,1000,auto), evaluate each -> results/sweep-beta/ (JOBS>1: parallel, via a local mlflow server)
 	$(BIN)/python -m bench.sweep_report --profile $(PROFILE) --experiment $(EXPERIMENT) --betas $(BETAS) --jobs $(JOBS) $(ARGS)
 
-.PHONY: help setup test test-full generate train reproduce evaluate report ui bench-train bench-latency motion-signal bench-sim figures clean clean-data mlflow-server browser sweep-beta
+.PHONY: help setup lint test test-full generate train reproduce evaluate report ui bench-train bench-latency motion-signal bench-sim figures clean clean-data mlflow-server browser sweep-beta

@@ -88,7 +88,9 @@ def googlenet_pose(fc_dim: int = 1024, dropout: float = 0.5, weights_path: str |
     """torchvision GoogLeNet (no auxiliary classifiers) with an 8-channel first convolution."""
     net = googlenet(weights=None, aux_logits=False, init_weights=True, transform_input=False)
     if weights_path:
-        state = {k: v for k, v in _load_local_state(weights_path).items() if not k.startswith(("fc.", "aux1.", "aux2."))}
+        state = {
+            k: v for k, v in _load_local_state(weights_path).items() if not k.startswith(("fc.", "aux1.", "aux2."))
+        }
         net.load_state_dict(state, strict=False)
     old = net.conv1.conv
     conv = nn.Conv2d(PAIR_CHANNELS, old.out_channels, old.kernel_size, old.stride, old.padding, bias=False)

@@ -22,8 +22,8 @@ import argparse
 import json
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import pandas as pd
@@ -155,15 +155,17 @@ def render_markdown(table: pd.DataFrame, machine: dict, counts: dict, args: argp
         "",
         f"Per-frame latency of `StreamingEndoVO.feed` (pair stacking, CNN, one step of the {args.lstm_hidden}-unit",
         f"two-layer LSTM, regressor) with `torch.set_num_threads({args.threads})`; median and 90th percentile over",
-        f"{args.frames} frames after {args.warmup} of warm-up, timed round-robin over the settings in {args.rounds} chunks;",
+        f"{args.frames} frames after {args.warmup} of warm-up, timed round-robin over the settings in "
+        f"{args.rounds} chunks;",
         "the CNN and the LSTM + regressor step also timed apart (medians, each in isolation with warm caches, so they",
         "do not add up exactly to the per-frame time, which also has the pair stacking and Python overhead). The",
         "best-chunk median is the median of the least disturbed chunk: on a shared machine, the closest to the cost",
         "without interference; median and p90 are over all frames.",
-        f"The paper reports {PAPER_MS} ms per frame on a GPU (NVIDIA Tesla K40). Produced by `python -m bench.bench_latency`.",
+        f"The paper reports {PAPER_MS} ms per frame on a GPU (NVIDIA Tesla K40). "
+        "Produced by `python -m bench.bench_latency`.",
         "",
-        f"Parameters: CNN {counts['cnn']:,}, LSTM {counts['lstm']:,} ({counts['lstm'] * 4 / 2**20:.0f} MiB in fp32, read"
-        f" once per frame), regressor {counts['regressor']:,}.",
+        f"Parameters: CNN {counts['cnn']:,}, LSTM {counts['lstm']:,} "
+        f"({counts['lstm'] * 4 / 2**20:.0f} MiB in fp32, read once per frame), regressor {counts['regressor']:,}.",
         "",
         "| resolution | mode | median (ms) | p90 (ms) | best-chunk median (ms) | CNN (ms) | LSTM + regressor (ms) |",
         "|---|---|---|---|---|---|---|",
@@ -176,8 +178,9 @@ def render_markdown(table: pd.DataFrame, machine: dict, counts: dict, args: argp
         )
     lines += [
         "",
-        f"1-minute load average: {table['loadavg_1min_before'].iloc[0]:.2f} before, {table['loadavg_1min_after'].iloc[0]:.2f}"
-        f" after timing, this benchmark's {args.threads} threads included, on {machine['cores']} cores: more than"
+        f"1-minute load average: {table['loadavg_1min_before'].iloc[0]:.2f} before, "
+        f"{table['loadavg_1min_after'].iloc[0]:.2f} after timing, this benchmark's {args.threads} threads included, "
+        f"on {machine['cores']} cores: more than"
         f" ~{args.threads} means other processes competed for the CPU and the numbers are pessimistic.",
         "",
         "Modes: `fp32` is the model as trained (eval mode); `fp32-optimized` is `optimize_for_inference`",

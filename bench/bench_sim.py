@@ -61,7 +61,12 @@ def main() -> None:
             for workers in sorted({1, cores}):
                 result = measure(spec, workers)
                 rows.append(
-                    {"resolution": f"{spec.camera.width}x{spec.camera.height}", "domain": domain, "processes": workers, **result}
+                    {
+                        "resolution": f"{spec.camera.width}x{spec.camera.height}",
+                        "domain": domain,
+                        "processes": workers,
+                        **result,
+                    }
                 )
                 print(json.dumps(rows[-1]))
     table = pd.DataFrame(rows)

@@ -18,9 +18,9 @@ import torch
 from torch.utils.data import DataLoader
 
 from bench.config import build, compose_config
-from bench.environment import describe_machine, usable_cores
 from bench.data_location import data_root as configured_data_root
 from bench.data_location import split_folders
+from bench.environment import describe_machine, usable_cores
 from bench.paths import PROJECT_ROOT
 from bench.preprocessing import preprocess_config
 from bench.simulated_data import generate_simulated
@@ -38,14 +38,22 @@ def main() -> None:
     data_root = configured_data_root(cfg)
     generate_simulated(cfg, data_root, seed_key="data_seed")
     train_t = cfg.profile.train
-    data = RGBDWindows(split_folders(cfg, data_root, "train_data.train"), preprocess_config(cfg), int(train_t.window),
-                       int(train_t.stride), data_root / ".cache", progress=False)
+    data = RGBDWindows(
+        split_folders(cfg, data_root, "train_data.train"),
+        preprocess_config(cfg),
+        int(train_t.window),
+        int(train_t.stride),
+        data_root / ".cache",
+        progress=False,
+    )
     data.prepare()
     mean = torch.from_numpy(training_mean([data]))
     torch.set_num_threads(usable_cores())
     model = build(cfg, "model")
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
-    loader = DataLoader(data, batch_size=int(train_t.batch_size), shuffle=True, generator=torch.Generator().manual_seed(0))
+    loader = DataLoader(
+        data, batch_size=int(train_t.batch_size), shuffle=True, generator=torch.Generator().manual_seed(0)
+    )
     batches = iter(loader)
     model.train()
     warmup = 2
@@ -76,7 +84,8 @@ def main() -> None:
         "# EndoVO training throughput\n\n"
         "Real optimisation steps (`endovo.train.train_step`: preprocessing, forward, loss, BPTT, Adam) on the "
         f"profile's training windows; `make bench-train` (`python -m bench.bench_train --profile {args.profile}`).\n\n"
-        "| profile | input | window T | batch | LSTM width | threads | pairs/s | s/batch |\n|---|---|---|---|---|---|---|---|\n"
+        "| profile | input | window T | batch | LSTM width | threads | pairs/s | s/batch |\n"
+        "|---|---|---|---|---|---|---|---|\n"
         f"| {row['profile']} | {row['image_size']} | {row['window']} | {row['batch_size']} | {row['lstm_hidden']} | "
         f"{row['threads']} | {row['pairs_per_s']:.0f} | {row['s_per_batch']:.3f} |\n\n"
         "Machine: " + ", ".join(f"{k}: {v}" for k, v in machine.items()) + "\n"

@@ -36,8 +36,9 @@ def take_screenshot(study: str, out: Path, chart_filter: str = "eval/rpe", store
         experiment = MlflowClient(server.url).get_experiment_by_name(study)
         if experiment is None:
             raise RuntimeError(f"no MLflow experiment {study!r} in {store / 'mlflow.db'}")
-        runs = MlflowClient(server.url).search_runs([experiment.experiment_id], max_results=1,
-                                                    filter_string="tags.run_type = 'evaluation'")
+        runs = MlflowClient(server.url).search_runs(
+            [experiment.experiment_id], max_results=1, filter_string="tags.run_type = 'evaluation'"
+        )
         if not runs:
             raise RuntimeError(f"study {study!r} has no evaluation runs")
         query = urllib.parse.urlencode({"workflowType": "machine_learning", "compareRunsMode": "CHART"})
@@ -45,7 +46,9 @@ def take_screenshot(study: str, out: Path, chart_filter: str = "eval/rpe", store
             browser = playwright.chromium.launch(executable_path=chromium, headless=True, args=CHROMIUM_ARGS)
             try:
                 page = browser.new_page(viewport={"width": 1600, "height": 1100})
-                page.goto(f"{server.url}/#/experiments/{experiment.experiment_id}/runs?{query}", wait_until="domcontentloaded")
+                page.goto(
+                    f"{server.url}/#/experiments/{experiment.experiment_id}/runs?{query}", wait_until="domcontentloaded"
+                )
                 page.get_by_text(runs[0].info.run_name, exact=True).first.wait_for(timeout=60_000)
                 close = page.get_by_role("button", name="Close", exact=True)  # the assistant panel of a first visit
                 if close.count() and close.first.is_visible():
@@ -67,7 +70,11 @@ def take_screenshot(study: str, out: Path, chart_filter: str = "eval/rpe", store
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--study", default="reproduce-cpu")
-    parser.add_argument("--out", default=None, help="default: results/dashboard/<study>.png (outside the report folder, which endovo-report rewrites)")
+    parser.add_argument(
+        "--out",
+        default=None,
+        help="default: results/dashboard/<study>.png (outside the report folder, which endovo-report rewrites)",
+    )
     args = parser.parse_args(argv)
     out = resolve_path(args.out or f"results/dashboard/{args.study}.png")
     try:

@@ -53,7 +53,9 @@ def split_folders(cfg: DictConfig, root: Path, key: str, allow_test: bool = Fals
         split_dir = data_folder(cfg, root) / parts[0] / parts[1]
         found = list_sequences(split_dir)
         if not found:
-            raise DatasetError(split_dir, f"no complete sequences (config key {key}); run endovo-generate for this profile")
+            raise DatasetError(
+                split_dir, f"no complete sequences (config key {key}); run endovo-generate for this profile"
+            )
         folders += found
     return folders
 

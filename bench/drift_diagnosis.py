@@ -56,8 +56,12 @@ def error_sources(gt_poses_wc: np.ndarray, predicted: np.ndarray) -> dict[str, f
     identity = np.broadcast_to(np.eye(4), predicted.shape)
     return {
         "predicted": unaligned_ate_mm(gt_poses_wc, predicted),
-        "predicted_translation_true_rotation": unaligned_ate_mm(gt_poses_wc, poses_from_translations_quaternions(t_pred, q_true)),
-        "true_translation_predicted_rotation": unaligned_ate_mm(gt_poses_wc, poses_from_translations_quaternions(t_true, q_pred)),
+        "predicted_translation_true_rotation": unaligned_ate_mm(
+            gt_poses_wc, poses_from_translations_quaternions(t_pred, q_true)
+        ),
+        "true_translation_predicted_rotation": unaligned_ate_mm(
+            gt_poses_wc, poses_from_translations_quaternions(t_true, q_pred)
+        ),
         "zero_motion": unaligned_ate_mm(gt_poses_wc, identity),
     }
 
@@ -73,21 +77,25 @@ def component_table(predicted: np.ndarray, true: np.ndarray) -> pd.DataFrame:
     p, y = parts
     for i, name in enumerate(COMPONENTS):
         variance = float(y[:, i].var())
-        rows.append({
-            "component": name,
-            "mean_predicted": float(p[:, i].mean()),
-            "mean_true": float(y[:, i].mean()),
-            "bias": float(p[:, i].mean() - y[:, i].mean()),
-            "std_predicted": float(p[:, i].std()),
-            "std_true": float(np.sqrt(variance)),
-            "correlation": float(np.corrcoef(p[:, i], y[:, i])[0, 1]),
-            "slope": float(np.cov(p[:, i], y[:, i], bias=True)[0, 1] / variance) if variance > 0 else float("nan"),
-            "r2": float(1.0 - ((p[:, i] - y[:, i]) ** 2).mean() / variance) if variance > 0 else float("nan"),
-        })
+        rows.append(
+            {
+                "component": name,
+                "mean_predicted": float(p[:, i].mean()),
+                "mean_true": float(y[:, i].mean()),
+                "bias": float(p[:, i].mean() - y[:, i].mean()),
+                "std_predicted": float(p[:, i].std()),
+                "std_true": float(np.sqrt(variance)),
+                "correlation": float(np.corrcoef(p[:, i], y[:, i])[0, 1]),
+                "slope": float(np.cov(p[:, i], y[:, i], bias=True)[0, 1] / variance) if variance > 0 else float("nan"),
+                "r2": float(1.0 - ((p[:, i] - y[:, i]) ** 2).mean() / variance) if variance > 0 else float("nan"),
+            }
+        )
     return pd.DataFrame(rows)
 
 
-def diagnose(checkpoint: Path, test_folders: list[Path], cache_dir: Path, time_symmetric: bool) -> tuple[pd.DataFrame, pd.DataFrame]:
+def diagnose(
+    checkpoint: Path, test_folders: list[Path], cache_dir: Path, time_symmetric: bool
+) -> tuple[pd.DataFrame, pd.DataFrame]:
     """(per-sequence error sources, per-component table) of one checkpoint on the given test sequences."""
     state = load_checkpoint(checkpoint)
     check_checkpoint_version(state, checkpoint)
@@ -101,27 +109,52 @@ def diagnose(checkpoint: Path, test_folders: list[Path], cache_dir: Path, time_s
     sources, predicted_all, true_all = [], [], []
     for index, folder in enumerate(test_folders):
         gt = read_sequence(folder).poses_wc
-        predicted = predict_relative_poses(model, np.asarray(frames.rgbd(index)), state["mean"],
-                                           float(state["translation_scale"]), reset_every=reset_every,
-                                           time_symmetric=time_symmetric).relative_poses
+        predicted = predict_relative_poses(
+            model,
+            np.asarray(frames.rgbd(index)),
+            state["mean"],
+            float(state["translation_scale"]),
+            reset_every=reset_every,
+            time_symmetric=time_symmetric,
+        ).relative_poses
         meta = read_meta(folder) or {}
-        sources.append({"sequence": folder.name, "camera": meta.get("camera"),
-                        "trajectory_class": meta.get("trajectory_class"), **error_sources(gt, predicted)})
+        sources.append(
+            {
+                "sequence": folder.name,
+                "camera": meta.get("camera"),
+                "trajectory_class": meta.get("trajectory_class"),
+                **error_sources(gt, predicted),
+            }
+        )
         predicted_all.append(predicted)
         true_all.append(relative_poses(gt))
     return pd.DataFrame(sources), component_table(np.concatenate(predicted_all), np.concatenate(true_all))
 
 
-def summary_markdown(name: str, checkpoint: Path, time_symmetric: bool, sources: pd.DataFrame, components: pd.DataFrame) -> str:
+def summary_markdown(
+    name: str, checkpoint: Path, time_symmetric: bool, sources: pd.DataFrame, components: pd.DataFrame
+) -> str:
     means = sources.drop(columns=["sequence", "camera", "trajectory_class"]).mean()
-    lines = [f"# Drift diagnosis: {name}", "", f"Checkpoint `{checkpoint}`, time-symmetric inference: "
-             f"{str(time_symmetric).lower()}, {len(sources)} test sequences.", "",
-             "| unaligned ATE (mm, mean over sequences) | value |", "|---|---|"]
+    lines = [
+        f"# Drift diagnosis: {name}",
+        "",
+        f"Checkpoint `{checkpoint}`, time-symmetric inference: "
+        f"{str(time_symmetric).lower()}, {len(sources)} test sequences.",
+        "",
+        "| unaligned ATE (mm, mean over sequences) | value |",
+        "|---|---|",
+    ]
     lines += [f"| {key.replace('_', ' ')} | {value:.2f} |" for key, value in means.items()]
-    lines += ["", "| component | mean predicted | mean true | bias | correlation | slope | R² |", "|---|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "| component | mean predicted | mean true | bias | correlation | slope | R² |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for row in components.itertuples():
-        lines.append(f"| {row.component} | {row.mean_predicted:.4g} | {row.mean_true:.4g} | {row.bias:.4g} | "
-                     f"{row.correlation:.3f} | {row.slope:.3f} | {row.r2:.3f} |")
+        lines.append(
+            f"| {row.component} | {row.mean_predicted:.4g} | {row.mean_true:.4g} | {row.bias:.4g} | "
+            f"{row.correlation:.3f} | {row.slope:.3f} | {row.r2:.3f} |"
+        )
     lines += ["", "Translation in mm per frame, quaternion components unitless (w >= 0).", ""]
     return "\n".join(lines)
 

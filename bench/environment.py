@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import platform
 import subprocess
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from typing import Any
 
 from bench.paths import PROJECT_ROOT
@@ -18,7 +18,9 @@ def git_commit() -> tuple[str, bool]:
             ["git", "rev-parse", "HEAD"], cwd=PROJECT_ROOT, capture_output=True, text=True, check=True
         ).stdout.strip()
         dirty = bool(
-            subprocess.run(["git", "status", "--porcelain"], cwd=PROJECT_ROOT, capture_output=True, text=True).stdout.strip()
+            subprocess.run(
+                ["git", "status", "--porcelain"], cwd=PROJECT_ROOT, capture_output=True, text=True
+            ).stdout.strip()
         )
         return commit, dirty
     except (OSError, subprocess.CalledProcessError):
@@ -44,7 +46,7 @@ def describe_machine() -> dict[str, Any]:
     commit, dirty = git_commit()
     cores = usable_cores()
     return {
-        "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "date": datetime.now(UTC).isoformat(timespec="seconds"),
         "cpu": cpu_model(),
         "cores": cores,
         "python": platform.python_version(),

@@ -57,7 +57,9 @@ from endovo.train import check_checkpoint_version, load_checkpoint
 from endovo.trajectory import Trajectory
 
 KINDS = ("learned", "trivial", "slam", "import")
-EVALUATION_VERSION = 2  # part of every evaluation key: bump when scoring changes (2: unscorable alignments keep their coverage)
+EVALUATION_VERSION = (
+    2  # part of every evaluation key: bump when scoring changes (2: unscorable alignments keep their coverage)
+)
 
 
 @dataclass
@@ -96,8 +98,12 @@ def load_test_sequences(folders: list[Path]) -> list[TestSequence]:
                 path=folder,
                 name=folder.name,
                 trajectory_class=meta.get("trajectory_class"),
-                camera=(meta.get("camera") or {}).get("name") if isinstance(meta.get("camera"), dict) else sequence.camera.name,
-                ground_truth=Trajectory(sequence.timestamps, sequence.poses_wc, {"source": str(folder / "groundtruth.txt")}),
+                camera=(meta.get("camera") or {}).get("name")
+                if isinstance(meta.get("camera"), dict)
+                else sequence.camera.name,
+                ground_truth=Trajectory(
+                    sequence.timestamps, sequence.poses_wc, {"source": str(folder / "groundtruth.txt")}
+                ),
                 num_frames=len(sequence),
             )
         )
@@ -137,20 +143,28 @@ def find_training_run(uri: str, experiment: str, profile: str, seed: int | None 
     client = MlflowClient(uri)
     found = client.get_experiment_by_name(experiment)
     if found is None:
-        raise ConfigError(f"no MLflow experiment {experiment!r} at {uri}: train it first (endovo-train experiment={experiment})")
+        raise ConfigError(
+            f"no MLflow experiment {experiment!r} at {uri}: train it first (endovo-train experiment={experiment})"
+        )
     base = f"attributes.status = 'FINISHED' and tags.{schema.TAG_PROFILE} = '{profile}'"
-    filters = [base] if seed is None else [f"{base} and tags.{schema.TAG_SEED} = '{seed}'",
-                                           f"{base} and params.{schema.PARAM_SEED} = '{seed}'"]
+    filters = (
+        [base]
+        if seed is None
+        else [f"{base} and tags.{schema.TAG_SEED} = '{seed}'", f"{base} and params.{schema.PARAM_SEED} = '{seed}'"]
+    )
     for filter_string in filters:
-        runs = client.search_runs([found.experiment_id], filter_string=filter_string,
-                                  order_by=["attributes.start_time DESC"], max_results=1)
+        runs = client.search_runs(
+            [found.experiment_id], filter_string=filter_string, order_by=["attributes.start_time DESC"], max_results=1
+        )
         if runs:
             return runs[0]
     if seed is None:
         raise ConfigError(f"no FINISHED {experiment!r} training run at profile {profile!r} in {uri}: train it first")
-    raise ConfigError(f"no FINISHED {experiment!r} training run at profile {profile!r} with seed {seed} (tag "
-                      f"{schema.TAG_SEED}={seed}) in {uri}: train it first (endovo-train experiment={experiment} "
-                      f"profile={profile} seed={seed}), or evaluate fewer seeds (config key seeds)")
+    raise ConfigError(
+        f"no FINISHED {experiment!r} training run at profile {profile!r} with seed {seed} (tag "
+        f"{schema.TAG_SEED}={seed}) in {uri}: train it first (endovo-train experiment={experiment} "
+        f"profile={profile} seed={seed}), or evaluate fewer seeds (config key seeds)"
+    )
 
 
 def evaluation_seeds(cfg: DictConfig) -> list[int]:
@@ -158,8 +172,12 @@ def evaluation_seeds(cfg: DictConfig) -> list[int]:
     seeds = value(cfg, "seeds")
     if isinstance(seeds, int) and not isinstance(seeds, bool):
         seeds = [seeds]
-    if (not isinstance(seeds, list) or not seeds
-            or not all(isinstance(x, int) and not isinstance(x, bool) for x in seeds) or len(set(seeds)) != len(seeds)):
+    if (
+        not isinstance(seeds, list)
+        or not seeds
+        or not all(isinstance(x, int) and not isinstance(x, bool) for x in seeds)
+        or len(set(seeds)) != len(seeds)
+    ):
         raise ConfigError(f"config key seeds: expected a non-empty list of distinct whole numbers, got {seeds!r}")
     return seeds
 
@@ -186,8 +204,7 @@ def jobs_of(spec: dict[str, Any], name: str, uri: str, profile: str, seeds: list
     experiment = spec.get("experiment")
     if not experiment:
         raise ConfigError(f"config key methods.{name}: a learned method needs `experiment` or `checkpoint`")
-    return [Job(name, spec, seed, find_training_run(uri, str(experiment), profile, seed).info.run_id)
-            for seed in seeds]
+    return [Job(name, spec, seed, find_training_run(uri, str(experiment), profile, seed).info.run_id) for seed in seeds]
 
 
 def learned_checkpoint(spec: dict[str, Any], name: str, training_run: str | None, uri: str, work_dir: Path) -> Path:
@@ -199,8 +216,11 @@ def learned_checkpoint(spec: dict[str, Any], name: str, training_run: str | None
         return path
     target = work_dir / "training" / training_run
     target.mkdir(parents=True, exist_ok=True)
-    return Path(mlflow.artifacts.download_artifacts(run_id=training_run, artifact_path=schema.BEST_CHECKPOINT,
-                                                    dst_path=str(target), tracking_uri=uri))
+    return Path(
+        mlflow.artifacts.download_artifacts(
+            run_id=training_run, artifact_path=schema.BEST_CHECKPOINT, dst_path=str(target), tracking_uri=uri
+        )
+    )
 
 
 def load_model(checkpoint_path: Path) -> tuple[torch.nn.Module, dict[str, Any]]:
@@ -209,37 +229,66 @@ def load_model(checkpoint_path: Path) -> tuple[torch.nn.Module, dict[str, Any]]:
     check_checkpoint_version(state, checkpoint_path)
     extra = state.get("extra") or {}
     if "model_config" not in extra or "preprocess" not in extra:
-        raise DatasetError(checkpoint_path, "checkpoint has no model/preprocess configuration (not written by endovo-train)")
+        raise DatasetError(
+            checkpoint_path, "checkpoint has no model/preprocess configuration (not written by endovo-train)"
+        )
     model = instantiate(extra["model_config"], _convert_="all")
     model.load_state_dict(state["model"])
     return model, state
 
 
-def run_learned(spec: dict[str, Any], name: str, tests: list[TestSequence], training_run: str | None, uri: str,
-                cache_dir: Path, work_dir: Path, progress: bool = True) -> MethodOutput:
+def run_learned(
+    spec: dict[str, Any],
+    name: str,
+    tests: list[TestSequence],
+    training_run: str | None,
+    uri: str,
+    cache_dir: Path,
+    work_dir: Path,
+    progress: bool = True,
+) -> MethodOutput:
     checkpoint = learned_checkpoint(spec, name, training_run, uri, work_dir)
     model, state = load_model(checkpoint)
     pre = state["extra"]["preprocess"]
-    preprocess = PreprocessConfig(image_size=tuple(pre["image_size"]), sfs_iterations=int(pre["sfs_iterations"]),
-                                  sfs_slant_deg=float(pre.get("sfs_slant_deg", 0.0)), sfs_tilt_deg=float(pre.get("sfs_tilt_deg", 0.0)))
+    preprocess = PreprocessConfig(
+        image_size=tuple(pre["image_size"]),
+        sfs_iterations=int(pre["sfs_iterations"]),
+        sfs_slant_deg=float(pre.get("sfs_slant_deg", 0.0)),
+        sfs_tilt_deg=float(pre.get("sfs_tilt_deg", 0.0)),
+    )
     reset = spec.get("lstm_reset", "window")
-    reset_every = int(state["extra"].get("window", 0) or 0) - 1 if reset == "window" else (None if reset in (None, "never") else int(reset))
+    reset_every = (
+        int(state["extra"].get("window", 0) or 0) - 1
+        if reset == "window"
+        else (None if reset in (None, "never") else int(reset))
+    )
     if reset == "window" and (reset_every is None or reset_every < 1):
         reset_every = None
     frames = RGBDWindows([t.path for t in tests], preprocess, window=2, stride=1, cache_dir=cache_dir, progress=False)
-    output = MethodOutput(tags={schema.TAG_CHECKPOINT: str(checkpoint),
-                                **({schema.TAG_TRAINING_RUN_ID: training_run} if training_run else {})})
+    output = MethodOutput(
+        tags={
+            schema.TAG_CHECKPOINT: str(checkpoint),
+            **({schema.TAG_TRAINING_RUN_ID: training_run} if training_run else {}),
+        }
+    )
     output.tags[schema.TAG_LSTM_RESET_EVERY] = str(reset_every)
     symmetric = spec.get("time_symmetric", False)
     if not isinstance(symmetric, bool):
         raise ConfigError(f"config key methods.{name}.time_symmetric: expected true or false, got {symmetric!r}")
     output.tags[schema.TAG_TIME_SYMMETRIC] = str(symmetric).lower()
     for index, test in enumerate(tqdm(tests, desc=f"{name}", unit="seq", leave=False, disable=not progress)):
-        prediction = predict_relative_poses(model, np.asarray(frames.rgbd(index)), state["mean"],
-                                            float(state["translation_scale"]), reset_every=reset_every,
-                                            time_symmetric=symmetric)
+        prediction = predict_relative_poses(
+            model,
+            np.asarray(frames.rgbd(index)),
+            state["mean"],
+            float(state["translation_scale"]),
+            reset_every=reset_every,
+            time_symmetric=symmetric,
+        )
         gt = test.ground_truth
-        output.trajectories[test.name] = trajectory_from_relatives(gt.timestamps, gt.poses_wc[0], prediction.relative_poses)
+        output.trajectories[test.name] = trajectory_from_relatives(
+            gt.timestamps, gt.poses_wc[0], prediction.relative_poses
+        )
         output.seconds_per_frame[test.name] = prediction.seconds_per_frame
     return output
 
@@ -260,8 +309,15 @@ def run_trivial(spec: dict[str, Any], name: str, tests: list[TestSequence], trai
     return output
 
 
-def run_slam(spec: dict[str, Any], name: str, tests: list[TestSequence], train_dirs: list[Path],
-             cache_dir: Path, work_dir: Path, progress: bool = True) -> MethodOutput:
+def run_slam(
+    spec: dict[str, Any],
+    name: str,
+    tests: list[TestSequence],
+    train_dirs: list[Path],
+    cache_dir: Path,
+    work_dir: Path,
+    progress: bool = True,
+) -> MethodOutput:
     try:
         baseline = OrbSlam3Baseline.from_config(dict(spec.get("baseline") or {}))
         vocabulary = baseline.prepare_vocabulary(train_dirs, cache_dir / "orbslam3")
@@ -306,22 +362,57 @@ def run_import(spec: dict[str, Any], name: str, tests: list[TestSequence]) -> Me
 # ---------------------------------------------------------------------------------------------- scoring
 
 
-def failure_rows(method: str, test: TestSequence, alignment: str, estimated: int, coverage: float = 0.0) -> pd.DataFrame:
+def failure_rows(
+    method: str, test: TestSequence, alignment: str, estimated: int, coverage: float = 0.0
+) -> pd.DataFrame:
     """A sequence the method gave no usable trajectory for (coverage 0), or one whose estimate could not be
     scored under this alignment (e.g. Umeyama on a degenerate, nearly motionless path: its real coverage):
     errors missing (NaN), counted by the report."""
     rows = [
         (method, test.name, test.trajectory_class, test.camera, alignment, "coverage", math.nan, coverage, "fraction"),
-        (method, test.name, test.trajectory_class, test.camera, alignment, "gt_frames", math.nan, float(test.num_frames), "frames"),
-        (method, test.name, test.trajectory_class, test.camera, alignment, "estimated_frames", math.nan, float(estimated), "frames"),
+        (
+            method,
+            test.name,
+            test.trajectory_class,
+            test.camera,
+            alignment,
+            "gt_frames",
+            math.nan,
+            float(test.num_frames),
+            "frames",
+        ),
+        (
+            method,
+            test.name,
+            test.trajectory_class,
+            test.camera,
+            alignment,
+            "estimated_frames",
+            math.nan,
+            float(estimated),
+            "frames",
+        ),
         (method, test.name, test.trajectory_class, test.camera, alignment, "ate_rmse", math.nan, math.nan, "mm"),
     ]
-    return pd.DataFrame(rows, columns=["method", "sequence", "trajectory_class", "camera", "alignment", "metric",
-                                       "length_mm", "value", "unit"])
+    return pd.DataFrame(
+        rows,
+        columns=[
+            "method",
+            "sequence",
+            "trajectory_class",
+            "camera",
+            "alignment",
+            "metric",
+            "length_mm",
+            "value",
+            "unit",
+        ],
+    )
 
 
-def score_method(name: str, output: MethodOutput, tests: list[TestSequence], alignments: list[str],
-                 lengths_mm: list[float]) -> tuple[pd.DataFrame, dict[str, str]]:
+def score_method(
+    name: str, output: MethodOutput, tests: list[TestSequence], alignments: list[str], lengths_mm: list[float]
+) -> tuple[pd.DataFrame, dict[str, str]]:
     """Every (sequence, alignment) scored through endovo.evaluate; failures become coverage-0 rows."""
     frames: list[pd.DataFrame] = []
     errors = dict(output.errors)
@@ -335,8 +426,14 @@ def score_method(name: str, output: MethodOutput, tests: list[TestSequence], ali
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")  # lengths beyond the path: NaN with a note, reported as missing
                     result: EvaluationResult = evaluate(
-                        test.ground_truth, estimate, method=name, lengths_mm=lengths_mm, alignment=alignment,
-                        sequence=test.name, trajectory_class=test.trajectory_class, camera=test.camera,
+                        test.ground_truth,
+                        estimate,
+                        method=name,
+                        lengths_mm=lengths_mm,
+                        alignment=alignment,
+                        sequence=test.name,
+                        trajectory_class=test.trajectory_class,
+                        camera=test.camera,
                         seconds_per_frame=output.seconds_per_frame.get(test.name),
                     )
                 frames.append(results_to_frame([result]))
@@ -373,8 +470,11 @@ def summary_metrics(frame: pd.DataFrame, alignment: str) -> tuple[dict[str, floa
     curves: dict[str, dict[int, float]] = {}
     for metric, key in (("rpe_t_rmse", schema.EVAL_RPE_T_RMSE_MM), ("rpe_r_rmse", schema.EVAL_RPE_R_RMSE_DEG)):
         rows = primary[primary["metric"] == metric]
-        curves[key] = {int(round(length)): float(v) for length, v in rows.groupby("length_mm")["value"].mean().items()
-                       if not math.isnan(v)}
+        curves[key] = {
+            int(round(length)): float(v)
+            for length, v in rows.groupby("length_mm")["value"].mean().items()
+            if not math.isnan(v)
+        }
     return {k: v for k, v in scalars.items() if not math.isnan(v)}, curves
 
 
@@ -389,14 +489,17 @@ def finished_evaluation(uri: str, study: str, key: str) -> str | None:
     experiment = client.get_experiment_by_name(study)
     if experiment is None:
         return None
-    runs = client.search_runs([experiment.experiment_id],
-                              filter_string=f"attributes.status = 'FINISHED' and tags.{schema.TAG_EVAL_KEY} = '{key}'",
-                              max_results=1)
+    runs = client.search_runs(
+        [experiment.experiment_id],
+        filter_string=f"attributes.status = 'FINISHED' and tags.{schema.TAG_EVAL_KEY} = '{key}'",
+        max_results=1,
+    )
     return runs[0].info.run_id if runs else None
 
 
-def log_method(frame: pd.DataFrame, output: MethodOutput, errors: dict[str, str], tests: list[TestSequence],
-               alignment: str) -> None:
+def log_method(
+    frame: pd.DataFrame, output: MethodOutput, errors: dict[str, str], tests: list[TestSequence], alignment: str
+) -> None:
     scalars, curves = summary_metrics(frame, alignment)
     mlflow.log_metrics(scalars)
     for key, curve in curves.items():
@@ -450,8 +553,13 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     for job in jobs:
         name, spec, training_run = job.name, job.spec, job.training_run
         alignments = [spec["alignment"]] + [a for a in alignments_extra if a != spec["alignment"]]
-        inputs = {"tests": test_digest, "lengths": lengths, "alignments": alignments, "training_run": training_run,
-                  "train": dataset_digest(train_dirs)}
+        inputs = {
+            "tests": test_digest,
+            "lengths": lengths,
+            "alignments": alignments,
+            "training_run": training_run,
+            "train": dataset_digest(train_dirs),
+        }
         if job.seed is not None:  # methods without seeds keep the keys (and reuse) they had before seeds existed
             inputs["seed"] = job.seed
         key = evaluation_key(name, spec, inputs)
@@ -461,8 +569,15 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             summary["methods"][job.run_name] = {"run_id": done, "reused": True, "method": name, "seed": job.seed}
             continue
         tags = standard_tags(name, profile, test_digest)
-        tags.update({schema.TAG_STUDY: study, schema.TAG_KIND: spec["kind"], schema.TAG_ALIGNMENT: spec["alignment"],
-                     schema.TAG_RUN_TYPE: schema.RUN_TYPE_EVALUATION, schema.TAG_EVAL_KEY: key})
+        tags.update(
+            {
+                schema.TAG_STUDY: study,
+                schema.TAG_KIND: spec["kind"],
+                schema.TAG_ALIGNMENT: spec["alignment"],
+                schema.TAG_RUN_TYPE: schema.RUN_TYPE_EVALUATION,
+                schema.TAG_EVAL_KEY: key,
+            }
+        )
         if job.seed is not None:
             tags[schema.TAG_SEED] = str(job.seed)
         with tracked_run(uri, study, job.run_name, tags) as active:
@@ -475,15 +590,21 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             else:
                 output = run_import(spec, name, tests)
             mlflow.set_tags(output.tags)
-            mlflow.log_params({schema.PARAM_LENGTHS_MM: ",".join(f"{x:g}" for x in lengths),
-                               schema.PARAM_ALIGNMENTS: ",".join(alignments), schema.PARAM_TEST_SEQUENCES: len(tests),
-                               schema.PARAM_PROFILE: profile})
+            mlflow.log_params(
+                {
+                    schema.PARAM_LENGTHS_MM: ",".join(f"{x:g}" for x in lengths),
+                    schema.PARAM_ALIGNMENTS: ",".join(alignments),
+                    schema.PARAM_TEST_SEQUENCES: len(tests),
+                    schema.PARAM_PROFILE: profile,
+                }
+            )
             frame, errors = score_method(name, output, tests, alignments, lengths)
             log_method(frame, output, errors, tests, spec["alignment"])
             scalars, _ = summary_metrics(frame, spec["alignment"])
         summary["methods"][job.run_name] = {"run_id": active.info.run_id, "method": name, "seed": job.seed, **scalars}
-        print(f"endovo-evaluate: {job.run_name}: " + ", ".join(f"{k.split('/')[-1]} {v:.4g}"
-                                                               for k, v in scalars.items()))
+        print(
+            f"endovo-evaluate: {job.run_name}: " + ", ".join(f"{k.split('/')[-1]} {v:.4g}" for k, v in scalars.items())
+        )
     return summary
 
 

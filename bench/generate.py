@@ -28,7 +28,9 @@ from endovo.data.format import is_complete, write_sequence
 
 
 def _source_fingerprint(path: Path) -> list[tuple[str, int, int]]:
-    return sorted((str(p.relative_to(path)), p.stat().st_size, p.stat().st_mtime_ns) for p in path.rglob("*") if p.is_file())
+    return sorted(
+        (str(p.relative_to(path)), p.stat().st_size, p.stat().st_mtime_ns) for p in path.rglob("*") if p.is_file()
+    )
 
 
 def convert_external(cfg: DictConfig, data_root: Path) -> dict[str, Any]:
@@ -45,7 +47,9 @@ def convert_external(cfg: DictConfig, data_root: Path) -> dict[str, Any]:
         raise DatasetError(source, "source folder not found (config key data.path)")
     options = dict(value(cfg, "data"))
     if kind == "endoslam_unity" and options.get("on_missing_pose") not in ("drop", "error"):
-        raise ConfigError(f"config key data.on_missing_pose: expected drop or error, got {options.get('on_missing_pose')!r}")
+        raise ConfigError(
+            f"config key data.on_missing_pose: expected drop or error, got {options.get('on_missing_pose')!r}"
+        )
     name = options.get("name") or source.name
     target = data_root / str(options["dataset"]) / str(options["split"]) / name
     fingerprint = hashlib.sha256(json.dumps([options, _source_fingerprint(source)], default=str).encode()).hexdigest()
@@ -67,7 +71,9 @@ def convert_external(cfg: DictConfig, data_root: Path) -> dict[str, Any]:
         raise ConfigError(f"config key data.kind: unknown kind {kind!r} (sim, endoslam_unity, tum_rgbd)")
     sequence.name = name
     try:
-        write_sequence(sequence, target, meta={"spec_hash": fingerprint, "converted_from": str(source)}, depth_scale=depth_scale)
+        write_sequence(
+            sequence, target, meta={"spec_hash": fingerprint, "converted_from": str(source)}, depth_scale=depth_scale
+        )
     except ValueError as exc:  # the loaders check sizes and counts; what is left is depth beyond the PNG range
         raise ConfigError(f"config key data.depth_scale={depth_scale:g}: {exc}") from None
     return {"target": str(target), "converted": True, "frames": len(sequence)}
@@ -93,7 +99,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
 
 @hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name="generate")
-@task_wrapper("endovo-generate", {OSError: EXIT_OS_ERROR})  # OSError: unwritable data_root, full disk... (names the file)
+@task_wrapper(
+    "endovo-generate", {OSError: EXIT_OS_ERROR}
+)  # OSError: unwritable data_root, full disk... (names the file)
 def main(cfg: DictConfig) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("always")

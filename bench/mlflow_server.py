@@ -117,11 +117,15 @@ def wait_healthy(server: MlflowServer, process: subprocess.Popen[bytes], timeout
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if process.poll() is not None:
-            raise MlflowServerError(f"mlflow server exited with {process.returncode} before it was healthy:\n{log_tail(server.log)}")
+            raise MlflowServerError(
+                f"mlflow server exited with {process.returncode} before it was healthy:\n{log_tail(server.log)}"
+            )
         if healthy(server.url):
             return
         time.sleep(0.25)
-    raise MlflowServerError(f"mlflow server at {server.url} not healthy after {timeout_s:.0f} s:\n{log_tail(server.log)}")
+    raise MlflowServerError(
+        f"mlflow server at {server.url} not healthy after {timeout_s:.0f} s:\n{log_tail(server.log)}"
+    )
 
 
 def _signal_group(pgid: int, sig: signal.Signals) -> None:

@@ -46,8 +46,11 @@ def model_from_config(config: Any, path: str | os.PathLike[str]) -> nn.Module:
     target = config.get("_target_")
     builder = MODEL_BUILDERS.get(target) if isinstance(target, str) else None
     if builder is None:
-        raise DatasetError(path, f"model_config._target_ {target!r} is not one of the project's models "
-                                 f"({', '.join(sorted(MODEL_BUILDERS))}); refusing to build it")
+        raise DatasetError(
+            path,
+            f"model_config._target_ {target!r} is not one of the project's models "
+            f"({', '.join(sorted(MODEL_BUILDERS))}); refusing to build it",
+        )
     parameters = inspect.signature(builder).parameters
     kwargs = {}
     for key, value in config.items():

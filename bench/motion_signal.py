@@ -20,9 +20,9 @@ import numpy as np
 import pandas as pd
 
 from bench.config import compose_config
-from bench.environment import describe_machine
 from bench.data_location import data_root as configured_data_root
 from bench.data_location import split_folders
+from bench.environment import describe_machine
 from bench.paths import PROJECT_ROOT
 from bench.preprocessing import preprocess_config
 from bench.simulated_data import generate_simulated
@@ -82,13 +82,30 @@ def main() -> None:
     data_root = configured_data_root(cfg)
     generate_simulated(cfg, data_root, seed_key="data_seed")
     t = cfg.profile.train
-    splits = {key: RGBDWindows(split_folders(cfg, data_root, f"train_data.{key}"), preprocess_config(cfg),
-                               int(t.window), int(t.stride), data_root / ".cache", progress=False)
-              for key in ("train", "val")}
+    splits = {
+        key: RGBDWindows(
+            split_folders(cfg, data_root, f"train_data.{key}"),
+            preprocess_config(cfg),
+            int(t.window),
+            int(t.stride),
+            data_root / ".cache",
+            progress=False,
+        )
+        for key in ("train", "val")
+    }
     (train_x, train_y), (val_x, val_y) = (pair_features(splits[k], args.max_pairs) for k in ("train", "val"))
     r2 = held_out_r2(train_x, train_y, val_x, val_y)
-    rows = [{"profile": args.profile, "experiment": args.experiment, "component": name, "val_r2": float(value),
-             "train_pairs": len(train_x), "val_pairs": len(val_x)} for name, value in zip(COMPONENTS, r2)]
+    rows = [
+        {
+            "profile": args.profile,
+            "experiment": args.experiment,
+            "component": name,
+            "val_r2": float(value),
+            "train_pairs": len(train_x),
+            "val_pairs": len(val_x),
+        }
+        for name, value in zip(COMPONENTS, r2)
+    ]
     print(json.dumps({row["component"]: round(row["val_r2"], 3) for row in rows}))
     args.out.mkdir(parents=True, exist_ok=True)
     pd.DataFrame(rows).to_csv(args.out / "results.csv", index=False)

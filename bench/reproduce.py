@@ -49,13 +49,15 @@ def route_overrides(argv: list[str]) -> tuple[str, dict[str, list[str]]]:
             stages["train"].append(arg)  # read back by training_seeds from the composed train config
             stages["evaluate"].append(arg)
         elif key in SHARED_KEYS:
-            for name in (("train", "evaluate", "report") if key == "tracking.uri" else ("generate", "train", "evaluate")):
+            for name in ("train", "evaluate", "report") if key == "tracking.uri" else ("generate", "train", "evaluate"):
                 stages[name].append(arg)
         elif stage in stages and rest:
             stages[stage].append(f"{rest}={val}")
         else:
-            raise ConfigError(f"argument {arg!r}: not a shared key ({', '.join(SHARED_KEYS)}) nor stage-prefixed "
-                              "(train., evaluate., report., generate.)")
+            raise ConfigError(
+                f"argument {arg!r}: not a shared key ({', '.join(SHARED_KEYS)}) nor stage-prefixed "
+                "(train., evaluate., report., generate.)"
+            )
     return profile, stages
 
 
@@ -75,7 +77,11 @@ def training_seeds(profile: str, train_overrides: list[str]) -> list[int]:
     """The seed list (`profile.reproduce.seeds`): every learned method is trained once per seed."""
     cfg = compose_config("train", [f"profile={profile}", *train_overrides])
     seeds = OmegaConf.select(cfg, SEEDS_KEY, default=None)
-    if not isinstance(seeds, ListConfig) or not seeds or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
+    if (
+        not isinstance(seeds, ListConfig)
+        or not seeds
+        or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds)
+    ):
         raise ConfigError(f"config key {SEEDS_KEY}: expected a non-empty list of integer seeds, got {seeds!r}")
     if len(set(seeds)) != len(seeds):
         raise ConfigError(f"config key {SEEDS_KEY}: seed listed twice in {list(seeds)}")
@@ -105,8 +111,18 @@ def reproduce(profile: str, stages: dict[str, list[str]] | None = None) -> dict[
             number += 1
             started = step(number, total, f"train {experiment}, seed {seed}")
             budget = experiment_budget(profile, experiment)
-            cfg = compose_config("train", [f"profile={profile}", f"experiment={experiment}", "reuse_finished=true",
-                                           "resume=true", *budget, *stages["train"], f"seed={seed}"])
+            cfg = compose_config(
+                "train",
+                [
+                    f"profile={profile}",
+                    f"experiment={experiment}",
+                    "reuse_finished=true",
+                    "resume=true",
+                    *budget,
+                    *stages["train"],
+                    f"seed={seed}",
+                ],
+            )
             trained[f"{experiment} seed {seed}"] = train.run(cfg)
             timings[f"train {experiment} seed {seed}"] = time.perf_counter() - started
     started = step(total - 1, total, "evaluate every method on the test organs")

@@ -31,8 +31,8 @@ import argparse
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import pandas as pd
@@ -142,8 +142,16 @@ def run(frames: int, stride: int, progress: Callable[[str], None] = print) -> tu
                 near, far = np.percentile(depth[np.isfinite(depth) & (depth > 0)], [1, 99])
                 squared_ranges[domain].append(float((far / near) ** 2))
                 for row in score_frame(rgb, depth, lens):
-                    rows.append({"domain": domain, "trajectory": trajectory, "camera": CAMERA, "frame": index,
-                                 "time_s": round(time_s, 6), **row})
+                    rows.append(
+                        {
+                            "domain": domain,
+                            "trajectory": trajectory,
+                            "camera": CAMERA,
+                            "frame": index,
+                            "time_s": round(time_s, 6),
+                            **row,
+                        }
+                    )
                 if trajectory == "scan" and index == stride * (frames // 2):
                     samples[domain] = (rgb, depth, sfs_depth(torch.from_numpy(rgb).permute(2, 0, 1))[0].numpy())
             progress(f"{domain} {trajectory}: {frames} frames scored in {time.perf_counter() - start:.1f} s")
@@ -169,8 +177,15 @@ def time_sfs(batch: int = 64, repeats: int = 9, warmup: int = 3) -> list[dict]:
                 start = time.perf_counter()
                 sfs_depth(x)
                 times.append(time.perf_counter() - start)
-            results.append({"batch": batch, "threads": threads, "median_s": float(np.median(times)),
-                            "min_s": float(np.min(times)), "load_1min": os.getloadavg()[0]})
+            results.append(
+                {
+                    "batch": batch,
+                    "threads": threads,
+                    "median_s": float(np.median(times)),
+                    "min_s": float(np.min(times)),
+                    "load_1min": os.getloadavg()[0],
+                }
+            )
     finally:
         torch.set_num_threads(default_threads)
     return results
@@ -179,8 +194,11 @@ def time_sfs(batch: int = 64, repeats: int = 9, warmup: int = 3) -> list[dict]:
 def summary_table(table: pd.DataFrame, by: list[str]) -> pd.DataFrame:
     grouped = table.groupby(by + ["predictor"], sort=False)
     return grouped.agg(
-        spearman_mean=("spearman", "mean"), spearman_std=("spearman", "std"),
-        si_log_mean=("si_log", "mean"), si_log_std=("si_log", "std"), frames=("frame", "size"),
+        spearman_mean=("spearman", "mean"),
+        spearman_std=("spearman", "std"),
+        si_log_mean=("si_log", "mean"),
+        si_log_std=("si_log", "std"),
+        frames=("frame", "size"),
     ).reset_index()
 
 
@@ -227,11 +245,13 @@ def reading(table: pd.DataFrame, context: dict) -> list[str]:
         + ". The walls near the rim are also seen at grazing incidence."
     )
     oracle_gain = {d: by[(d, "sfs_flatfield_oracle")] - by[(d, "sfs")] for d in DOMAINS}
-    versus_prior = {d: "below" if by[(d, "sfs_flatfield_oracle")] < by[(d, "centre_prior")] else "above"
-                    for d in DOMAINS}
+    versus_prior = {
+        d: "below" if by[(d, "sfs_flatfield_oracle")] < by[(d, "centre_prior")] else "above" for d in DOMAINS
+    }
     lines.append(
         "- The flat-field oracle divides out the simulator's known lens and LED fall-off. It changes SfS's "
-        "Spearman by " + ", ".join(f"{oracle_gain[d]:+.2f} in {d}" for d in DOMAINS)
+        "Spearman by "
+        + ", ".join(f"{oracle_gain[d]:+.2f} in {d}" for d in DOMAINS)
         + f", to {listed('sfs_flatfield_oracle')}. That is "
         + ", ".join(f"{versus_prior[d]} the image-centre prior in {d}" for d in DOMAINS)
         + f" (the prior scores {listed('centre_prior')})."
@@ -271,18 +291,27 @@ def write_markdown(
         "|---|---|---|---|---|",
     ]
     lines += _domain_rows(by_domain, ORACLE_PREDICTORS)
-    lines += ["", "By trajectory class:", "", "| domain | trajectory | predictor | Spearman | SI log error | frames |",
-              "|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "By trajectory class:",
+        "",
+        "| domain | trajectory | predictor | Spearman | SI log error | frames |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in by_trajectory.itertuples():
-        lines.append(f"| {r.domain} | {r.trajectory} | {r.predictor} | {_fmt(r.spearman_mean, r.spearman_std)} | "
-                     f"{r.si_log_mean:.4f} ± {r.si_log_std:.4f} | {r.frames} |")
+        lines.append(
+            f"| {r.domain} | {r.trajectory} | {r.predictor} | {_fmt(r.spearman_mean, r.spearman_std)} | "
+            f"{r.si_log_mean:.4f} ± {r.si_log_std:.4f} | {r.frames} |"
+        )
     lines += [""] + reading(table, context)
     lines += [
         f"Speed: `sfs_depth` ({DEFAULT_ITERATIONS} iterations) on a batch of {timing[0]['batch']} frames of "
         "128 x 128, median of 9 calls after 3 warm-up calls (best in brackets): "
-        + "; ".join(f"{t['median_s'] * 1000:.0f} ms ({t['min_s'] * 1000:.0f} ms) with {t['threads']} torch "
-                    f"thread{'s' if t['threads'] > 1 else ''}, 1-minute load average {t['load_1min']:.1f}"
-                    for t in timing)
+        + "; ".join(
+            f"{t['median_s'] * 1000:.0f} ms ({t['min_s'] * 1000:.0f} ms) with {t['threads']} torch "
+            f"thread{'s' if t['threads'] > 1 else ''}, 1-minute load average {t['load_1min']:.1f}"
+            for t in timing
+        )
         + f", on {os.cpu_count()} cores. When the load exceeds the core count, other processes share the cores."
         " Each of the ~80 small operations per call then waits for a descheduled intra-op thread, and one"
         " thread per process (`torch.set_num_threads(1)`) is much faster.",
@@ -308,8 +337,11 @@ def plot(table: pd.DataFrame, samples: dict, path: Path) -> None:
     for row, domain in enumerate(d for d in DOMAINS if d in samples):
         rgb, depth, sfs = samples[domain]
         rho = spearman(sfs.ravel().astype(np.float64), depth.ravel().astype(np.float64))
-        panels = [(rgb, f"{domain}: RGB", None), (depth * 1000, "GT z-depth (mm)", "viridis"),
-                  (sfs, f"SfS depth (Spearman {rho:+.2f})", "viridis")]
+        panels = [
+            (rgb, f"{domain}: RGB", None),
+            (depth * 1000, "GT z-depth (mm)", "viridis"),
+            (sfs, f"SfS depth (Spearman {rho:+.2f})", "viridis"),
+        ]
         for col, (image, title, cmap) in enumerate(panels):
             ax = fig.add_subplot(grid[row, col])
             shown = ax.imshow(image, cmap=cmap)

@@ -21,7 +21,9 @@ DOMAINS = ("phantom", "ex_vivo")
 
 
 def labelled(frame: np.ndarray, height: int, label: str) -> np.ndarray:
-    scaled = cv2.resize(frame, (int(round(frame.shape[1] * height / frame.shape[0])), height), interpolation=cv2.INTER_AREA)
+    scaled = cv2.resize(
+        frame, (int(round(frame.shape[1] * height / frame.shape[0])), height), interpolation=cv2.INTER_AREA
+    )
     bar = np.full((22, scaled.shape[1], 3), 255, np.uint8)
     cv2.putText(bar, label, (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
     return np.concatenate([bar, scaled], axis=0)

@@ -29,7 +29,9 @@ def simulation_specs(cfg: DictConfig, seed_key: str = "seed") -> list:
     frame_rate = typed_value(cfg, "profile.frame_rate", float, optional=True)
     if frame_rate is not None:
         if not frame_rate > 0:
-            raise ConfigError(f"config key profile.frame_rate: must be a positive number of frames per second, got {frame_rate}")
+            raise ConfigError(
+                f"config key profile.frame_rate: must be a positive number of frames per second, got {frame_rate}"
+            )
         cameras = {name: replace(camera, fps=frame_rate) for name, camera in cameras.items()}
     classes = [build(cfg, f"data.trajectories.{name}") for name in data.trajectories]
     specs = []
@@ -72,7 +74,9 @@ def generate_simulated(cfg: DictConfig, data_root: Path, seed_key: str = "seed")
         if not show:
             return
         if kind not in bars:
-            bars[kind] = tqdm(total=total, desc=kind, unit="seq" if kind == "sequences" else "frame", position=len(bars))
+            bars[kind] = tqdm(
+                total=total, desc=kind, unit="seq" if kind == "sequences" else "frame", position=len(bars)
+            )
         bars[kind].n = done
         bars[kind].refresh()
 

@@ -41,18 +41,17 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlparse
 
+import mlflow
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.core.utils import JobReturn, JobStatus
+from hydra.experimental.callback import Callback
+from mlflow.entities import Param, Run
+from mlflow.tracking import MlflowClient
+from omegaconf import DictConfig, OmegaConf
+
 from bench import schema
+from bench.failures import JobError
 from bench.tracking import PARENT_RUN_ENV, SWEEP_ID_ENV, ensure_experiment, standard_tags, tracking_uri
-
-import mlflow  # noqa: E402  (after bench.tracking: telemetry off before mlflow loads)
-from hydra.core.override_parser.overrides_parser import OverridesParser  # noqa: E402
-from hydra.core.utils import JobReturn, JobStatus  # noqa: E402
-from hydra.experimental.callback import Callback  # noqa: E402
-from mlflow.entities import Param, Run  # noqa: E402
-from mlflow.tracking import MlflowClient  # noqa: E402
-from omegaconf import DictConfig, OmegaConf  # noqa: E402
-
-from bench.failures import JobError  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -122,7 +121,8 @@ def job_params(overrides: list[str]) -> dict[str, str]:
 
 
 def task_overrides(config: DictConfig) -> list[str]:
-    """The command-line overrides as typed, unresolved as Hydra reads them (`${hydra:job.num}` resolves in a job only)."""
+    """The command-line overrides as typed, unresolved as Hydra reads them (`${hydra:job.num}` resolves in a job
+    only)."""
     return [str(o) for o in OmegaConf.to_container(config.hydra.overrides.task, resolve=False)]  # type: ignore[union-attr]
 
 
@@ -199,7 +199,8 @@ def summary_markdown(summary: dict[str, Any]) -> str:
     lines = [
         f"# Sweep {summary['sweep_id']}: {summary['status']}",
         "",
-        f"Parent run `{summary['parent_run_id']}`; {summary['jobs_total']} job run(s), {summary['jobs_failed']} failed.",
+        f"Parent run `{summary['parent_run_id']}`; {summary['jobs_total']} job run(s), "
+        f"{summary['jobs_failed']} failed.",
     ]
     if not summary["completed"]:
         lines.append("The sweep did not run to its end (a job raised, or it was interrupted): see its log.")
@@ -254,8 +255,10 @@ class MlflowSweepCallback(Callback):
             print(str(exc), file=sys.stderr)
             sys.exit(2)
         except Exception as exc:
-            print(f"endovo-train -m: could not create the sweep's parent run at {self.uri}: {type(exc).__name__}: {exc}",
-                  file=sys.stderr)
+            print(
+                f"endovo-train -m: could not create the sweep's parent run at {self.uri}: {type(exc).__name__}: {exc}",
+                file=sys.stderr,
+            )
             sys.exit(2)
 
     def start(self, config: DictConfig) -> None:
@@ -359,7 +362,9 @@ class MlflowSweepCallback(Callback):
         if run_id is not None and (run_id == self._run_before_job or not self._is_child(client, run_id)):
             run_id = None  # no run of its own: it failed before its run started, or reused a finished one
         if run_id is None and not failed:
-            log.warning(f"job {number} of sweep {self.sweep_id} completed without a run of this sweep (reuse_finished?)")
+            log.warning(
+                f"job {number} of sweep {self.sweep_id} completed without a run of this sweep (reuse_finished?)"
+            )
             return None
         if run_id is None:
             tags = {

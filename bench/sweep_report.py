@@ -38,23 +38,22 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlparse
 
-from bench.tracking import SWEEP_ID_ENV, ensure_experiment, tracking_uri  # telemetry off before mlflow loads
+import mlflow
+import numpy as np
+import pandas as pd
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from mlflow.entities import Run
+from mlflow.tracking import MlflowClient
+from omegaconf import open_dict
 
-import mlflow  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-from hydra.core.override_parser.overrides_parser import OverridesParser  # noqa: E402
-from mlflow.entities import Run  # noqa: E402
-from mlflow.tracking import MlflowClient  # noqa: E402
-from omegaconf import open_dict  # noqa: E402
-
-from bench.config import ConfigError, compose_config  # noqa: E402
-from bench.environment import describe_machine  # noqa: E402
-from bench.mlflow_server import ARTIFACTS_NAME, STORE_NAME, mlflow_server  # noqa: E402
-from bench.paths import PROJECT_ROOT, resolve_path  # noqa: E402
-from bench import schema  # noqa: E402
-from endovo.atomic import write_folder_atomically  # noqa: E402
-from bench.sweep import child_runs, new_sweep_id, single_file_store  # noqa: E402
+from bench import schema
+from bench.config import ConfigError, compose_config
+from bench.environment import describe_machine
+from bench.mlflow_server import ARTIFACTS_NAME, STORE_NAME, mlflow_server
+from bench.paths import PROJECT_ROOT, resolve_path
+from bench.sweep import child_runs, new_sweep_id, single_file_store
+from bench.tracking import SWEEP_ID_ENV, ensure_experiment, tracking_uri
+from endovo.atomic import write_folder_atomically
 
 DEFAULT_BETAS = "1,10,100,1000,auto"  # mm of translation error against unit quaternion error; auto: the paper's rule
 DEFAULT_OUT = "results/sweep-beta"
@@ -66,8 +65,20 @@ STUDY_TAG = schema.TAG_SWEEP_STUDY
 # top-level config keys whose train overrides the evaluation is given too, so that it scores the same data with
 # the same caches (not bench/reproduce.py's SHARED_KEYS, its arguments for every stage)
 DATA_OVERRIDE_KEYS = ("data_root", "data_seed", "cache_dir", "progress", "data")
-COLUMNS = ["beta", "beta_value", "status", "beta_final", "val_best_loss", "ate_rmse_mm", "length_mm",
-           "rpe_t_rmse_mm", "rpe_r_rmse_deg", "training_run_id", "evaluation_run_id", "error"]
+COLUMNS = [
+    "beta",
+    "beta_value",
+    "status",
+    "beta_final",
+    "val_best_loss",
+    "ate_rmse_mm",
+    "length_mm",
+    "rpe_t_rmse_mm",
+    "rpe_r_rmse_deg",
+    "training_run_id",
+    "evaluation_run_id",
+    "error",
+]
 
 
 class SweepReportError(Exception):
@@ -89,7 +100,9 @@ def plain_overrides(overrides: list[str]) -> list[str]:
 
 def data_overrides(overrides: list[str]) -> list[str]:
     """The train overrides that name the data (so the evaluation scores the same test organs)."""
-    return [o for o in plain_overrides(overrides) if o.split("=", 1)[0].lstrip("+").split(".", 1)[0] in DATA_OVERRIDE_KEYS]
+    return [
+        o for o in plain_overrides(overrides) if o.split("=", 1)[0].lstrip("+").split(".", 1)[0] in DATA_OVERRIDE_KEYS
+    ]
 
 
 def generate_data(experiment: str, profile: str, overrides: list[str]) -> None:
@@ -132,11 +145,18 @@ def job_tracking(uri: str, jobs: int) -> Iterator[str]:
         yield server.url
 
 
-def run_sweep(experiment: str, profile: str, betas: str, uri: str, jobs: int, sweep_id: str,
-              overrides: list[str]) -> int:
+def run_sweep(
+    experiment: str, profile: str, betas: str, uri: str, jobs: int, sweep_id: str, overrides: list[str]
+) -> int:
     """`endovo-train -m` over the betas; its exit status (1 when a job failed)."""
-    command = [str(Path(sys.executable).with_name("endovo-train")), "-m", f"experiment={experiment}",
-               f"profile={profile}", f"loss.beta={betas}", f"tracking.uri={uri}"]
+    command = [
+        str(Path(sys.executable).with_name("endovo-train")),
+        "-m",
+        f"experiment={experiment}",
+        f"profile={profile}",
+        f"loss.beta={betas}",
+        f"tracking.uri={uri}",
+    ]
     if jobs > 1:
         command += ["hydra/launcher=parallel", f"hydra.launcher.n_jobs={jobs}"]
     command += overrides
@@ -147,10 +167,14 @@ def run_sweep(experiment: str, profile: str, betas: str, uri: str, jobs: int, sw
 def find_parent(uri: str, sweep_id: str) -> Run:
     """The newest parent run of the sweep with this id."""
     mlflow.set_tracking_uri(uri)
-    runs = mlflow.search_runs(filter_string=f"tags.{schema.TAG_SWEEP_ID} = '{sweep_id}' and "
-                                            f"tags.{schema.TAG_RUN_TYPE} = '{schema.RUN_TYPE_SWEEP}'",
-                              search_all_experiments=True, output_format="list",
-                              order_by=["attributes.start_time DESC"], max_results=1)
+    runs = mlflow.search_runs(
+        filter_string=f"tags.{schema.TAG_SWEEP_ID} = '{sweep_id}' and "
+        f"tags.{schema.TAG_RUN_TYPE} = '{schema.RUN_TYPE_SWEEP}'",
+        search_all_experiments=True,
+        output_format="list",
+        order_by=["attributes.start_time DESC"],
+        max_results=1,
+    )
     if not runs:
         raise SweepReportError(f"no sweep {sweep_id!r} (a run tagged run_type=sweep, sweep_id) at {uri}")
     return runs[0]
@@ -168,24 +192,29 @@ def evaluate_child(child: Run, uri: str, profile: str, study: str, work_dir: Pat
     name = f"{child.data.tags.get(schema.TAG_METHOD, 'model')}-beta={beta}"
     target = work_dir / child.info.run_id
     target.mkdir(parents=True, exist_ok=True)
-    checkpoint = mlflow.artifacts.download_artifacts(run_id=child.info.run_id, artifact_path=schema.BEST_CHECKPOINT,
-                                                     dst_path=str(target), tracking_uri=uri)
+    checkpoint = mlflow.artifacts.download_artifacts(
+        run_id=child.info.run_id, artifact_path=schema.BEST_CHECKPOINT, dst_path=str(target), tracking_uri=uri
+    )
     cfg = compose_config("evaluate", [f"profile={profile}", f"study={study}", f"tracking.uri={uri}", *overrides])
     with open_dict(cfg):
         cfg.methods = {name: {"kind": "learned", "checkpoint": str(checkpoint), "lstm_reset": "window"}}
         cfg.run_methods = [name]
     run_id = str(evaluate(cfg)["methods"][name]["run_id"])
-    tags = {schema.TAG_BETA: beta, schema.TAG_TRAINING_RUN_ID: child.info.run_id,
-            schema.TAG_SWEEP_ID: child.data.tags.get(schema.TAG_SWEEP_ID, ""),
-            schema.TAG_SWEEP_PARENT_RUN_ID: child.data.tags.get(schema.TAG_MLFLOW_PARENT_RUN_ID, "")}
+    tags = {
+        schema.TAG_BETA: beta,
+        schema.TAG_TRAINING_RUN_ID: child.info.run_id,
+        schema.TAG_SWEEP_ID: child.data.tags.get(schema.TAG_SWEEP_ID, ""),
+        schema.TAG_SWEEP_PARENT_RUN_ID: child.data.tags.get(schema.TAG_MLFLOW_PARENT_RUN_ID, ""),
+    }
     client = MlflowClient(uri)
     for key, text in tags.items():
         client.set_tag(run_id, key, text)
     return run_id
 
 
-def evaluate_children(parent: Run, uri: str, profile: str, study: str, work_dir: Path,
-                      overrides: list[str]) -> dict[str, str]:
+def evaluate_children(
+    parent: Run, uri: str, profile: str, study: str, work_dir: Path, overrides: list[str]
+) -> dict[str, str]:
     """Evaluate every FINISHED child; {child run id: error} of those whose evaluation failed."""
     failures: dict[str, str] = {}
     for child in child_runs(uri, parent.info.run_id):
@@ -215,11 +244,14 @@ def evaluation_runs(uri: str, study: str, parent_run_id: str) -> dict[str, Run]:
     experiment = client.get_experiment_by_name(study)
     if experiment is None:
         return {}
-    runs = mlflow.search_runs([experiment.experiment_id], output_format="list",
-                              filter_string=f"tags.{schema.TAG_SWEEP_PARENT_RUN_ID} = '{parent_run_id}' and "
-                                            f"tags.{schema.TAG_RUN_TYPE} = '{schema.RUN_TYPE_EVALUATION}' and "
-                                            "attributes.status = 'FINISHED'",
-                              order_by=["attributes.start_time DESC"])
+    runs = mlflow.search_runs(
+        [experiment.experiment_id],
+        output_format="list",
+        filter_string=f"tags.{schema.TAG_SWEEP_PARENT_RUN_ID} = '{parent_run_id}' and "
+        f"tags.{schema.TAG_RUN_TYPE} = '{schema.RUN_TYPE_EVALUATION}' and "
+        "attributes.status = 'FINISHED'",
+        order_by=["attributes.start_time DESC"],
+    )
     found: dict[str, Run] = {}
     for run in runs:
         found.setdefault(run.data.tags.get(schema.TAG_TRAINING_RUN_ID, ""), run)
@@ -229,8 +261,9 @@ def evaluation_runs(uri: str, study: str, parent_run_id: str) -> dict[str, Run]:
 def curve(client: MlflowClient, run: Run | None, key: str) -> dict[float, float]:
     if run is None:
         return {}
-    return {float(m.step): float(m.value) for m in client.get_metric_history(run.info.run_id, key)
-            if math.isfinite(m.value)}
+    return {
+        float(m.step): float(m.value) for m in client.get_metric_history(run.info.run_id, key) if math.isfinite(m.value)
+    }
 
 
 def pick_length(curves: list[tuple[dict[float, float], dict[float, float]]], wanted: float | None) -> float:
@@ -261,20 +294,22 @@ def sweep_table(uri: str, parent_run_id: str, study: str, length_mm: float | Non
         error = child.data.tags.get(schema.TAG_ERROR, "") if child.info.status != "FINISHED" else ""
         if child.info.status == "FINISHED" and run is None:
             error = "not evaluated (no FINISHED evaluation run in the study)"
-        rows.append({
-            "beta": child_beta(child),
-            "beta_value": beta_value(child_beta(child)),
-            "status": child.info.status,
-            "beta_final": metrics.get(schema.TRAIN_BETA_FINAL, math.nan),
-            "val_best_loss": metrics.get(schema.VAL_BEST_LOSS, math.nan),
-            "ate_rmse_mm": run.data.metrics.get(schema.EVAL_ATE_RMSE_MM, math.nan) if run else math.nan,
-            "length_mm": length,
-            "rpe_t_rmse_mm": rpe_t.get(length, math.nan),
-            "rpe_r_rmse_deg": rpe_r.get(length, math.nan),
-            "training_run_id": child.info.run_id,
-            "evaluation_run_id": run.info.run_id if run else "",
-            "error": error,
-        })
+        rows.append(
+            {
+                "beta": child_beta(child),
+                "beta_value": beta_value(child_beta(child)),
+                "status": child.info.status,
+                "beta_final": metrics.get(schema.TRAIN_BETA_FINAL, math.nan),
+                "val_best_loss": metrics.get(schema.VAL_BEST_LOSS, math.nan),
+                "ate_rmse_mm": run.data.metrics.get(schema.EVAL_ATE_RMSE_MM, math.nan) if run else math.nan,
+                "length_mm": length,
+                "rpe_t_rmse_mm": rpe_t.get(length, math.nan),
+                "rpe_r_rmse_deg": rpe_r.get(length, math.nan),
+                "training_run_id": child.info.run_id,
+                "evaluation_run_id": run.info.run_id if run else "",
+                "error": error,
+            }
+        )
     frame = pd.DataFrame(rows, columns=COLUMNS)
     order = frame.assign(_auto=frame["beta_value"].isna()).sort_values(["_auto", "beta_value", "beta"], kind="stable")
     return order.drop(columns="_auto").reset_index(drop=True)
@@ -317,12 +352,27 @@ def plot(frame: pd.DataFrame, path: Path) -> None:
         for _, row in auto.iterrows():
             if math.isfinite(row["beta_final"]):
                 ax.axvline(row["beta_final"], color="C3", linestyle=":", linewidth=1)
-                ax.scatter([row["beta_final"]], [row[column]], marker="D", s=70, color="C3", zorder=4,
-                           label=f"auto (estimated β = {row['beta_final']:.3g})")
+                ax.scatter(
+                    [row["beta_final"]],
+                    [row[column]],
+                    marker="D",
+                    s=70,
+                    color="C3",
+                    zorder=4,
+                    label=f"auto (estimated β = {row['beta_final']:.3g})",
+                )
         if column in best and math.isfinite(plot_x(best[column])):
             top = best[column]
-            ax.scatter([plot_x(top)], [top[column]], marker="*", s=320, color="gold", edgecolor="black", zorder=5,
-                       label=f"best: β = {top['beta']}")
+            ax.scatter(
+                [plot_x(top)],
+                [top[column]],
+                marker="*",
+                s=320,
+                color="gold",
+                edgecolor="black",
+                zorder=5,
+                label=f"best: β = {top['beta']}",
+            )
         if scored.empty:
             ax.text(0.5, 0.5, "no evaluated beta", ha="center", va="center", transform=ax.transAxes)
         else:
@@ -342,9 +392,16 @@ def _cell(value: Any) -> str:
     return str(value).replace("|", "\\|").replace("\n", " ")
 
 
-TABLE_COLUMNS = {"beta": "β", "status": "status", "beta_final": "β at end (auto estimate)",
-                 "val_best_loss": "val/best_loss", "ate_rmse_mm": "ATE RMSE (mm)", "rpe_t_rmse_mm": "RPE t RMSE (mm)",
-                 "rpe_r_rmse_deg": "RPE r RMSE (deg)", "error": "error"}
+TABLE_COLUMNS = {
+    "beta": "β",
+    "status": "status",
+    "beta_final": "β at end (auto estimate)",
+    "val_best_loss": "val/best_loss",
+    "ate_rmse_mm": "ATE RMSE (mm)",
+    "rpe_t_rmse_mm": "RPE t RMSE (mm)",
+    "rpe_r_rmse_deg": "RPE r RMSE (deg)",
+    "error": "error",
+}
 
 
 def markdown(frame: pd.DataFrame, parent: Run, study: str, uri: str) -> str:
@@ -354,11 +411,14 @@ def markdown(frame: pd.DataFrame, parent: Run, study: str, uri: str) -> str:
     lines = [
         f"# Sweep of the loss weight beta: {sweep_id}",
         "",
-        (f"Parent run `{parent.info.run_id}` ({parent.info.status}) in MLflow at `{uri}`; training overrides "
-         f"`{tags.get(schema.TAG_OVERRIDES, '')}`; profile `{tags.get(schema.TAG_PROFILE, '')}`; evaluation study "
-         f"`{study}` (learned methods: no scale alignment). RPE at {length:g} mm of path; ATE over whole sequences. val/best_loss is "
-         "val_t + β·val_q, so it does not compare across betas. Rebuild: "
-         f"`python -m bench.sweep_report --report-only --sweep-id {sweep_id} --tracking-uri {uri}`."),
+        (
+            f"Parent run `{parent.info.run_id}` ({parent.info.status}) in MLflow at `{uri}`; training overrides "
+            f"`{tags.get(schema.TAG_OVERRIDES, '')}`; profile `{tags.get(schema.TAG_PROFILE, '')}`; evaluation study "
+            f"`{study}` (learned methods: no scale alignment). RPE at {length:g} mm of path; ATE over whole sequences. "
+            "val/best_loss is "
+            "val_t + β·val_q, so it does not compare across betas. Rebuild: "
+            f"`python -m bench.sweep_report --report-only --sweep-id {sweep_id} --tracking-uri {uri}`."
+        ),
         "",
         "| " + " | ".join(TABLE_COLUMNS.values()) + " |",
         "|" + "---|" * len(TABLE_COLUMNS),
@@ -379,8 +439,9 @@ def markdown(frame: pd.DataFrame, parent: Run, study: str, uri: str) -> str:
     return "\n".join(lines)
 
 
-def build_report(uri: str, parent_run_id: str, out_dir: Path, study: str | None = None,
-                 length_mm: float | None = None) -> pd.DataFrame:
+def build_report(
+    uri: str, parent_run_id: str, out_dir: Path, study: str | None = None, length_mm: float | None = None
+) -> pd.DataFrame:
     """Write out_dir (atomically) from the parent's children and their evaluation runs; the table."""
     client = MlflowClient(uri)
     parent = client.get_run(parent_run_id)
@@ -391,8 +452,13 @@ def build_report(uri: str, parent_run_id: str, out_dir: Path, study: str | None 
         frame.to_csv(folder / TABLE, index=False)
         plot(frame, folder / FIGURE)
         (folder / REPORT).write_text(markdown(frame, parent, study, uri) + f"\n![RMSE against beta]({FIGURE})\n")
-        meta = {"sweep_id": parent.data.tags.get(schema.TAG_SWEEP_ID), "parent_run_id": parent_run_id, "study": study,
-                "tracking_uri": uri, "parent_status": parent.info.status}
+        meta = {
+            "sweep_id": parent.data.tags.get(schema.TAG_SWEEP_ID),
+            "parent_run_id": parent_run_id,
+            "study": study,
+            "tracking_uri": uri,
+            "parent_status": parent.info.status,
+        }
         (folder / "sweep.json").write_text(json.dumps(meta, indent=2) + "\n")
         return frame
 
@@ -413,7 +479,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--work-dir", default=DEFAULT_WORK, help="downloaded checkpoints (default outputs/sweep-beta)")
     parser.add_argument("--length-mm", type=float, default=None, help="RPE path length of the table and plot")
     parser.add_argument("--sweep-id", default=None, help="id of the sweep (default: a new one)")
-    parser.add_argument("--eval", action="append", default=[], metavar="OVERRIDE", help="extra endovo-evaluate override")
+    parser.add_argument(
+        "--eval", action="append", default=[], metavar="OVERRIDE", help="extra endovo-evaluate override"
+    )
     parser.add_argument("--report-only", action="store_true", help="rebuild the report of --sweep-id from MLflow")
     parser.add_argument("overrides", nargs="*", help="extra endovo-train overrides")
     return parser.parse_intermixed_args(argv)
@@ -442,7 +510,9 @@ def main(argv: list[str] | None = None) -> int:
         except SweepReportError:
             raise SweepReportError(f"endovo-train -m exited with {status} before its sweep started") from None
         MlflowClient(uri).set_tag(parent.info.run_id, STUDY_TAG, study)
-        failures = evaluate_children(parent, uri, args.profile, study, work_dir, data_overrides(args.overrides) + args.eval)
+        failures = evaluate_children(
+            parent, uri, args.profile, study, work_dir, data_overrides(args.overrides) + args.eval
+        )
         frame = build_report(uri, parent.info.run_id, out_dir, study, args.length_mm)
     except (SweepReportError, ConfigError) as exc:
         print(f"sweep-beta: error: {exc}", file=sys.stderr)

@@ -1,5 +1,7 @@
 """Experiment tracking with MLflow: where runs go, what every run records, and how a run ends.
 
+MLflow's telemetry is switched off by bench/__init__.py, before any harness module imports mlflow.
+
 The default store is an embedded SQLite database at the project root (`mlflow.db`, artifacts in
 `mlartifacts/`, both git-ignored); `MLFLOW_TRACKING_URI` or `tracking.uri=` points it at a server instead. A
 run that raises ends FAILED, one interrupted (Ctrl-C, SIGTERM) ends KILLED: never left RUNNING.
@@ -10,16 +12,14 @@ from __future__ import annotations
 import importlib.metadata
 import os
 import signal
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterator, Mapping
+from typing import Any
 
-# No network at run time: MLflow 3 would otherwise send usage telemetry. Set before mlflow is imported.
-os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
-
-import mlflow  # noqa: E402
-from mlflow.tracking import MlflowClient  # noqa: E402
-from omegaconf import DictConfig, OmegaConf  # noqa: E402
+import mlflow
+from mlflow.tracking import MlflowClient
+from omegaconf import DictConfig, OmegaConf
 
 from bench import schema
 from bench.environment import git_commit

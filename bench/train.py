@@ -1,7 +1,7 @@
 """endovo-train: train one model (EndoVO or a baseline regressor) on a profile's data, tracked in MLflow.
 
-    endovo-train experiment=real_endovo profile=smoke
-    endovo-train experiment=sim_endovo loss.beta=300 resume=true
+endovo-train experiment=real_endovo profile=smoke
+endovo-train experiment=sim_endovo loss.beta=300 resume=true
 """
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ from pathlib import Path
 from typing import Any
 
 import hydra
-from hydra.core.hydra_config import HydraConfig
 import mlflow
 import torch
+from hydra.core.hydra_config import HydraConfig
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 
@@ -44,9 +44,14 @@ def training_key(cfg: DictConfig) -> str:
         relevant["augment"] = augment
     # evaluation lengths and make reproduce's budgets/seed list do not shape a model's weights (a budget that
     # does, e.g. an epoch count, reaches the run as an ordinary profile.train override and is hashed there)
-    profile = {k: v for k, v in OmegaConf.to_container(cfg.profile, resolve=True).items()
-               if k not in ("evaluation", "reproduce")}
-    relevant.update(seed=cfg.seed, data_seed=cfg.data_seed, profile=profile, data=OmegaConf.to_container(cfg.data, resolve=True))
+    profile = {
+        k: v
+        for k, v in OmegaConf.to_container(cfg.profile, resolve=True).items()
+        if k not in ("evaluation", "reproduce")
+    }
+    relevant.update(
+        seed=cfg.seed, data_seed=cfg.data_seed, profile=profile, data=OmegaConf.to_container(cfg.data, resolve=True)
+    )
     trainer = OmegaConf.to_container(cfg.trainer, resolve=True)
     # distributed: false is left out, so that one-process runs keep the key they had before the option existed
     relevant["trainer"] = {k: v for k, v in trainer.items() if k != "num_workers" and (k != "distributed" or v)}
@@ -121,8 +126,10 @@ def relative_score(result: TrainResult) -> float:
     """The best epoch's val_t / val_t(mean motion) + val_q / val_q(mean motion): 2.0 for the mean-motion
     predictor, lower is better, and independent of beta (so runs with different betas compare)."""
     best = result.history[result.best_epoch - 1]
-    return float(best.val_loss_t / max(result.mean_motion_val_loss_t, 1e-12)
-                 + best.val_loss_q / max(result.mean_motion_val_loss_q, 1e-12))
+    return float(
+        best.val_loss_t / max(result.mean_motion_val_loss_t, 1e-12)
+        + best.val_loss_q / max(result.mean_motion_val_loss_q, 1e-12)
+    )
 
 
 def log_result(result: TrainResult, mean: torch.Tensor) -> None:
@@ -135,8 +142,11 @@ def log_result(result: TrainResult, mean: torch.Tensor) -> None:
             schema.VAL_MEAN_MOTION_LOSS_Q: result.mean_motion_val_loss_q,
             schema.TRAIN_BETA_FINAL: result.beta_final,
             schema.TRAIN_BEST_EPOCH: result.best_epoch,
-            **{schema.val_best_r2(name): r2 for name, r2 in result.history[result.best_epoch - 1].val_r2.items()
-               if math.isfinite(r2)},
+            **{
+                schema.val_best_r2(name): r2
+                for name, r2 in result.history[result.best_epoch - 1].val_r2.items()
+                if math.isfinite(r2)
+            },
         }
     )
     mlflow.log_params({schema.param_preprocess_mean(c): f"{float(m):.6f}" for c, m in zip("rgbd", mean.tolist())})
@@ -159,8 +169,12 @@ def finished_training(uri: str, experiment: str, key: str) -> Any:
     found = client.get_experiment_by_name(experiment)
     if found is None:
         return None
-    runs = client.search_runs([found.experiment_id], filter_string=f"attributes.status = 'FINISHED' and tags.{schema.TAG_TRAINING_KEY} = '{key}'",
-                              order_by=["attributes.start_time DESC"], max_results=1)
+    runs = client.search_runs(
+        [found.experiment_id],
+        filter_string=f"attributes.status = 'FINISHED' and tags.{schema.TAG_TRAINING_KEY} = '{key}'",
+        order_by=["attributes.start_time DESC"],
+        max_results=1,
+    )
     return runs[0] if runs else None
 
 
@@ -213,15 +227,28 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     run_id = run_id_file.read_text().strip() if config.resume and run_id_file.is_file() else None
     digest = dataset_digest(train_dirs + val_dirs)
     tags = standard_tags(str(value(cfg, "method")), str(value(cfg, "profile.name")), digest)
-    tags.update({schema.TAG_TRAINING_KEY: training_key(cfg), schema.TAG_RUN_TYPE: schema.RUN_TYPE_TRAINING,
-                 schema.TAG_OVERRIDES: job_overrides(), schema.TAG_SEED: str(int(value(cfg, "seed")))})
-    with tracked_run(uri, str(value(cfg, "tracking.experiment")), f"{value(cfg, 'method')}-{checkpoint_dir.name}", tags, run_id) as active:
+    tags.update(
+        {
+            schema.TAG_TRAINING_KEY: training_key(cfg),
+            schema.TAG_RUN_TYPE: schema.RUN_TYPE_TRAINING,
+            schema.TAG_OVERRIDES: job_overrides(),
+            schema.TAG_SEED: str(int(value(cfg, "seed"))),
+        }
+    )
+    with tracked_run(
+        uri, str(value(cfg, "tracking.experiment")), f"{value(cfg, 'method')}-{checkpoint_dir.name}", tags, run_id
+    ) as active:
         checkpoint_dir.mkdir(parents=True, exist_ok=True)
         run_id_file.write_text(active.info.run_id)
         if run_id is None:
             log_config(cfg)
-            mlflow.log_params({schema.PARAM_CHECKPOINT_DIR: str(checkpoint_dir), schema.PARAM_TRAIN_SEQUENCES: len(train_dirs),
-                               schema.PARAM_VAL_SEQUENCES: len(val_dirs)})
+            mlflow.log_params(
+                {
+                    schema.PARAM_CHECKPOINT_DIR: str(checkpoint_dir),
+                    schema.PARAM_TRAIN_SEQUENCES: len(train_dirs),
+                    schema.PARAM_VAL_SEQUENCES: len(val_dirs),
+                }
+            )
         extra = {
             "model_config": OmegaConf.to_container(cfg.model, resolve=True),
             "preprocess": {**asdict(preprocess), "image_size": list(preprocess.image_size)},

@@ -57,7 +57,7 @@ class CameraModel:
     def dist_coeffs(self) -> np.ndarray:
         return np.asarray(self.distortion, dtype=np.float64)
 
-    def scaled(self, scale: float) -> "CameraModel":
+    def scaled(self, scale: float) -> CameraModel:
         """The same lens at another resolution: the field of view and distortion are unchanged."""
         if scale <= 0:
             raise ValueError(f"render scale must be positive, got {scale}")
@@ -104,7 +104,7 @@ class CameraModel:
         return d
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "CameraModel":
+    def from_dict(cls, data: dict[str, Any]) -> CameraModel:
         known = {f for f in cls.__dataclass_fields__}
         unknown = set(data) - known
         if unknown:

@@ -77,7 +77,7 @@ def rank_device(name: str, local_rank: int) -> torch.device:
 
 
 def resolve_backend(backend: str, device: torch.device) -> str:
-    """"auto": NCCL for CUDA devices, gloo otherwise."""
+    """ "auto": NCCL for CUDA devices, gloo otherwise."""
     if backend != "auto":
         return backend
     return "nccl" if device.type == "cuda" else "gloo"
@@ -115,8 +115,9 @@ def global_batches(length: int, batch_size: int, generator: torch.Generator, dro
     Drawn through a DataLoader over the indices themselves, so the generator is consumed exactly as the data
     loader of one process consumes it: one process keeps its sample order, and every rank agrees on it.
     """
-    indices = DataLoader(range(length), batch_size=batch_size, shuffle=True, generator=generator,
-                         drop_last=drop_last, collate_fn=list)
+    indices = DataLoader(
+        range(length), batch_size=batch_size, shuffle=True, generator=generator, drop_last=drop_last, collate_fn=list
+    )
     return [list(batch) for batch in indices]
 
 

@@ -1,9 +1,10 @@
 """Trajectory metrics through evo: association, APE, RPE over path lengths, coverage, and tidy tables.
 
-Nothing here re-implements a metric (docs/architecture.md, "Conventions"): timestamps are associated by `evo.core.sync`, alignment is
-evo's Umeyama (`PoseTrajectory3D.align`), errors come from `evo.core.metrics.APE` / `RPE`, and unit changes go
-through evo's `change_unit`. This module only chooses the options, checks the inputs so that a failure names the
-sequence, and shapes the numbers for reports and MLflow. It imports neither Hydra nor MLflow.
+Nothing here re-implements a metric (docs/architecture.md, "Conventions"): timestamps are associated by
+`evo.core.sync`, alignment is evo's Umeyama (`PoseTrajectory3D.align`), errors come from `evo.core.metrics.APE` /
+`RPE`, and unit changes go through evo's `change_unit`. This module only chooses the options, checks the inputs so
+that a failure names the sequence, and shapes the numbers for reports and MLflow. It imports neither Hydra nor
+MLflow.
 
 Choices, each stated in the result:
 - alignment `none` (learned methods: the paper claims they recover scale), `se3` or `sim3` (monocular SLAM);
@@ -40,8 +41,17 @@ logger = logging.getLogger(__name__)
 ALIGNMENTS = ("none", "se3", "sim3")
 DEFAULT_MAX_DIFF_S = 0.01  # evo_ape / evo_rpe's default --t_max_diff
 DEFAULT_REL_DELTA_TOL = 0.1  # evo_rpe's default --delta_tol
-FRAME_COLUMNS = ("method", "sequence", "trajectory_class", "camera", "alignment", "metric", "length_mm", "value",
-                 "unit")
+FRAME_COLUMNS = (
+    "method",
+    "sequence",
+    "trajectory_class",
+    "camera",
+    "alignment",
+    "metric",
+    "length_mm",
+    "value",
+    "unit",
+)
 CURVE_METRICS = ("rpe_t_rmse", "rpe_r_rmse")
 _STATISTICS = ("rmse", "mean", "median", "max")
 
@@ -124,32 +134,44 @@ class EvaluationResult:
 
 def to_evo(trajectory: Trajectory, name: str | None = None) -> PoseTrajectory3D:
     """Our camera-to-world trajectory as evo's type (a copy, so evo's in-place alignment cannot reach ours)."""
-    return PoseTrajectory3D(poses_se3=[p.copy() for p in trajectory.poses_wc],
-                            timestamps=trajectory.timestamps.copy(), name=name)
+    return PoseTrajectory3D(
+        poses_se3=[p.copy() for p in trajectory.poses_wc], timestamps=trajectory.timestamps.copy(), name=name
+    )
 
 
-def associate(reference: Trajectory, estimate: Trajectory, *, sequence: str,
-              max_diff: float = DEFAULT_MAX_DIFF_S) -> Association:
+def associate(
+    reference: Trajectory, estimate: Trajectory, *, sequence: str, max_diff: float = DEFAULT_MAX_DIFF_S
+) -> Association:
     """Match timestamps as evo_ape/evo_rpe do (nearest stamp within max_diff) and count the coverage."""
     if len(reference) == 0 or len(estimate) == 0:
-        raise EvaluationError(sequence, f"empty trajectory (ground truth {len(reference)} poses, "
-                                        f"estimate {len(estimate)} poses)")
+        raise EvaluationError(
+            sequence, f"empty trajectory (ground truth {len(reference)} poses, estimate {len(estimate)} poses)"
+        )
     try:
-        ref, est = sync.associate_trajectories(to_evo(reference, "ground truth"), to_evo(estimate, "estimate"),
-                                               max_diff=max_diff)
+        ref, est = sync.associate_trajectories(
+            to_evo(reference, "ground truth"), to_evo(estimate, "estimate"), max_diff=max_diff
+        )
     except EvoException as exc:
         raise EvaluationError(sequence, f"no timestamps associate within {max_diff} s ({exc})") from None
     if ref.num_poses < 2:
-        raise EvaluationError(sequence, f"only {ref.num_poses} pose(s) associate between ground truth "
-                                        f"({len(reference)} poses) and estimate ({len(estimate)} poses) within "
-                                        f"{max_diff} s; at least 2 are needed")
-    coverage = Coverage(gt_frames=len(reference), estimated_frames=len(estimate), matched_pairs=ref.num_poses,
-                        fraction=len(np.unique(ref.timestamps)) / len(reference))
+        raise EvaluationError(
+            sequence,
+            f"only {ref.num_poses} pose(s) associate between ground truth "
+            f"({len(reference)} poses) and estimate ({len(estimate)} poses) within "
+            f"{max_diff} s; at least 2 are needed",
+        )
+    coverage = Coverage(
+        gt_frames=len(reference),
+        estimated_frames=len(estimate),
+        matched_pairs=ref.num_poses,
+        fraction=len(np.unique(ref.timestamps)) / len(reference),
+    )
     return Association(ref, est, coverage)
 
 
-def align_estimate(reference: PoseTrajectory3D, estimate: PoseTrajectory3D, alignment: str, *,
-                   sequence: str) -> tuple[PoseTrajectory3D, float | None]:
+def align_estimate(
+    reference: PoseTrajectory3D, estimate: PoseTrajectory3D, alignment: str, *, sequence: str
+) -> tuple[PoseTrajectory3D, float | None]:
     """A copy of the estimate aligned by evo's Umeyama (`se3`, `sim3`) or untouched (`none`); the Sim(3) scale."""
     check_alignment(alignment, sequence)
     aligned = copy.deepcopy(estimate)
@@ -158,8 +180,9 @@ def align_estimate(reference: PoseTrajectory3D, estimate: PoseTrajectory3D, alig
     try:
         _, _, scale = aligned.align(reference, correct_scale=alignment == "sim3")
     except EvoException as exc:
-        raise EvaluationError(sequence, f"{alignment} alignment failed on {reference.num_poses} poses ({exc})") \
-            from None
+        raise EvaluationError(
+            sequence, f"{alignment} alignment failed on {reference.num_poses} poses ({exc})"
+        ) from None
     return aligned, float(scale) if alignment == "sim3" else None
 
 
@@ -183,32 +206,55 @@ def ape_translation(reference: PoseTrajectory3D, aligned_estimate: PoseTrajector
     return _stats(metric, "mm")
 
 
-def _rpe_metric(reference: PoseTrajectory3D, estimate: PoseTrajectory3D, relation: PoseRelation, length_m: float,
-                rel_delta_tol: float, pairs_from_reference: bool) -> RPE:
+def _rpe_metric(
+    reference: PoseTrajectory3D,
+    estimate: PoseTrajectory3D,
+    relation: PoseRelation,
+    length_m: float,
+    rel_delta_tol: float,
+    pairs_from_reference: bool,
+) -> RPE:
     """evo's RPE over all pairs `length_m` apart along the path."""
-    metric = RPE(relation, delta=length_m, delta_unit=Unit.meters, rel_delta_tol=rel_delta_tol, all_pairs=True,
-                 pairs_from_reference=pairs_from_reference)
+    metric = RPE(
+        relation,
+        delta=length_m,
+        delta_unit=Unit.meters,
+        rel_delta_tol=rel_delta_tol,
+        all_pairs=True,
+        pairs_from_reference=pairs_from_reference,
+    )
     metric.process_data((reference, estimate))
     return metric
 
 
-def rpe_at_length(reference: PoseTrajectory3D, aligned_estimate: PoseTrajectory3D, length_mm: float, *,
-                  rel_delta_tol: float = DEFAULT_REL_DELTA_TOL, pairs_from_reference: bool = True) -> RPEAtLength:
+def rpe_at_length(
+    reference: PoseTrajectory3D,
+    aligned_estimate: PoseTrajectory3D,
+    length_mm: float,
+    *,
+    rel_delta_tol: float = DEFAULT_REL_DELTA_TOL,
+    pairs_from_reference: bool = True,
+) -> RPEAtLength:
     """RPE translation (mm) and rotation (deg) at one path length; NaN with a note when it cannot be measured."""
     length_m = length_mm / 1000.0
     pair_source = reference if pairs_from_reference else aligned_estimate
     if length_m > pair_source.path_length:
         which = "ground-truth" if pairs_from_reference else "estimated"
-        return _missing_rpe(length_mm, f"length {length_mm:g} mm exceeds the {which} path length "
-                                       f"{pair_source.path_length * 1000.0:.1f} mm")
+        return _missing_rpe(
+            length_mm,
+            f"length {length_mm:g} mm exceeds the {which} path length {pair_source.path_length * 1000.0:.1f} mm",
+        )
     try:
-        translation = _rpe_metric(reference, aligned_estimate, PoseRelation.translation_part, length_m,
-                                  rel_delta_tol, pairs_from_reference)
-        rotation = _rpe_metric(reference, aligned_estimate, PoseRelation.rotation_angle_deg, length_m,
-                               rel_delta_tol, pairs_from_reference)
+        translation = _rpe_metric(
+            reference, aligned_estimate, PoseRelation.translation_part, length_m, rel_delta_tol, pairs_from_reference
+        )
+        rotation = _rpe_metric(
+            reference, aligned_estimate, PoseRelation.rotation_angle_deg, length_m, rel_delta_tol, pairs_from_reference
+        )
     except filters.FilterException:
-        return _missing_rpe(length_mm, f"no pose pair is {length_mm:g} mm apart within a relative tolerance "
-                                       f"of {rel_delta_tol:g}")
+        return _missing_rpe(
+            length_mm, f"no pose pair is {length_mm:g} mm apart within a relative tolerance of {rel_delta_tol:g}"
+        )
     translation.change_unit(Unit.millimeters)
     return RPEAtLength(length_mm, _stats(translation, "mm"), _stats(rotation, "deg"), len(translation.error))
 
@@ -232,36 +278,58 @@ def _check_lengths(lengths_mm: Sequence[float], sequence: str) -> list[float]:
     return lengths
 
 
-def evaluate(reference: Trajectory, estimate: Trajectory, *, method: str, lengths_mm: Sequence[float],
-             alignment: str = "none", sequence: str | None = None, trajectory_class: str | None = None,
-             camera: str | None = None, max_diff: float = DEFAULT_MAX_DIFF_S,
-             rel_delta_tol: float = DEFAULT_REL_DELTA_TOL, pairs_from_reference: bool = True,
-             seconds_per_frame: float | None = None) -> EvaluationResult:
+def evaluate(
+    reference: Trajectory,
+    estimate: Trajectory,
+    *,
+    method: str,
+    lengths_mm: Sequence[float],
+    alignment: str = "none",
+    sequence: str | None = None,
+    trajectory_class: str | None = None,
+    camera: str | None = None,
+    max_diff: float = DEFAULT_MAX_DIFF_S,
+    rel_delta_tol: float = DEFAULT_REL_DELTA_TOL,
+    pairs_from_reference: bool = True,
+    seconds_per_frame: float | None = None,
+) -> EvaluationResult:
     """Score one method on one sequence: coverage, APE (mm), Sim(3) scale and RPE at each length.
 
     Sequence name, trajectory class, camera and seconds per frame default to the trajectories' `info`
     (`name`/`sequence`, `trajectory_class`, `camera`, `seconds_per_frame`).
     """
-    sequence = sequence or _info(reference, estimate, "sequence") or _info(reference, estimate, "name") \
-        or "unnamed"
+    sequence = sequence or _info(reference, estimate, "sequence") or _info(reference, estimate, "name") or "unnamed"
     check_alignment(alignment, sequence)
     lengths = _check_lengths(lengths_mm, sequence)
     matched = associate(reference, estimate, sequence=sequence, max_diff=max_diff)
     aligned, scale = align_estimate(matched.reference, matched.estimate, alignment, sequence=sequence)
-    rpe = [rpe_at_length(matched.reference, aligned, length, rel_delta_tol=rel_delta_tol,
-                         pairs_from_reference=pairs_from_reference) for length in lengths]
+    rpe = [
+        rpe_at_length(
+            matched.reference, aligned, length, rel_delta_tol=rel_delta_tol, pairs_from_reference=pairs_from_reference
+        )
+        for length in lengths
+    ]
     notes = [f"RPE at {r.length_mm:g} mm missing: {r.note}" for r in rpe if r.note]
     for note in notes:
         logger.warning("%s / %s: %s", method, sequence, note)
     if seconds_per_frame is None:
         seconds_per_frame = estimate.info.get("seconds_per_frame")
     return EvaluationResult(
-        method=method, sequence=sequence,
+        method=method,
+        sequence=sequence,
         trajectory_class=trajectory_class or _info(reference, estimate, "trajectory_class"),
-        camera=camera or _info(reference, estimate, "camera"), alignment=alignment, coverage=matched.coverage,
-        ape=ape_translation(matched.reference, aligned), scale=scale, rpe=rpe, max_diff_s=max_diff,
-        rel_delta_tol=rel_delta_tol, pairs_from_reference=pairs_from_reference,
-        seconds_per_frame=None if seconds_per_frame is None else float(seconds_per_frame), notes=notes)
+        camera=camera or _info(reference, estimate, "camera"),
+        alignment=alignment,
+        coverage=matched.coverage,
+        ape=ape_translation(matched.reference, aligned),
+        scale=scale,
+        rpe=rpe,
+        max_diff_s=max_diff,
+        rel_delta_tol=rel_delta_tol,
+        pairs_from_reference=pairs_from_reference,
+        seconds_per_frame=None if seconds_per_frame is None else float(seconds_per_frame),
+        notes=notes,
+    )
 
 
 def _stat_rows(prefix: str, stats: ErrorStats, length_mm: float) -> list[tuple[str, float, float, str]]:
@@ -273,9 +341,12 @@ def _metric_rows(result: EvaluationResult) -> list[tuple[str, float, float, str]
     """All (metric, length_mm, value, unit) rows of one result; length_mm is NaN for length-free metrics."""
     nan = math.nan
     cov = result.coverage
-    rows = [("coverage", nan, cov.fraction, "fraction"), ("gt_frames", nan, float(cov.gt_frames), "frames"),
-            ("estimated_frames", nan, float(cov.estimated_frames), "frames"),
-            ("matched_pairs", nan, float(cov.matched_pairs), "frames")]
+    rows = [
+        ("coverage", nan, cov.fraction, "fraction"),
+        ("gt_frames", nan, float(cov.gt_frames), "frames"),
+        ("estimated_frames", nan, float(cov.estimated_frames), "frames"),
+        ("matched_pairs", nan, float(cov.matched_pairs), "frames"),
+    ]
     rows += _stat_rows("ate", result.ape, nan)
     if result.scale is not None:
         rows.append(("sim3_scale", nan, result.scale, "ratio"))

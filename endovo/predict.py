@@ -64,8 +64,9 @@ def predict_relative_poses(
     return Prediction(relatives, seconds / max(rgbd.shape[0] - 1, 1))
 
 
-def _carried_state(model: nn.Module, rgbd: np.ndarray, mean: torch.Tensor, chunk: int,
-                   device: torch.device) -> np.ndarray:
+def _carried_state(
+    model: nn.Module, rgbd: np.ndarray, mean: torch.Tensor, chunk: int, device: torch.device
+) -> np.ndarray:
     """Poses (N-1, 7) with the recurrent state carried through the sequence, `chunk` pairs per call."""
     outputs, state = [], None
     for start in range(0, rgbd.shape[0] - 1, chunk):
@@ -75,14 +76,22 @@ def _carried_state(model: nn.Module, rgbd: np.ndarray, mean: torch.Tensor, chunk
     return torch.cat(outputs).numpy()
 
 
-def _independent_windows(model: nn.Module, rgbd: np.ndarray, mean: torch.Tensor, pairs_per_window: int,
-                         windows_per_batch: int, device: torch.device) -> np.ndarray:
+def _independent_windows(
+    model: nn.Module,
+    rgbd: np.ndarray,
+    mean: torch.Tensor,
+    pairs_per_window: int,
+    windows_per_batch: int,
+    device: torch.device,
+) -> np.ndarray:
     """Poses (N-1, 7) from windows of `pairs_per_window` pairs, each from a zero state, batched."""
     n_pairs = rgbd.shape[0] - 1
     full = n_pairs // pairs_per_window
     outputs = []
     for first in range(0, full, windows_per_batch):
-        starts = range(first * pairs_per_window, min(first + windows_per_batch, full) * pairs_per_window, pairs_per_window)
+        starts = range(
+            first * pairs_per_window, min(first + windows_per_batch, full) * pairs_per_window, pairs_per_window
+        )
         frames = np.stack([rgbd[s : s + pairs_per_window + 1] for s in starts])
         poses, _ = model(network_input(torch.from_numpy(frames).to(device), mean))
         outputs.append(poses.reshape(-1, 7).double().cpu())

@@ -12,9 +12,11 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from collections.abc import Iterable
+from collections.abc import Sequence as SequenceOf
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Iterable, Sequence as SequenceOf
+from typing import Any
 
 import numpy as np
 import torch
@@ -55,7 +57,9 @@ def rgbd_from_rgb(rgb: np.ndarray, config: PreprocessConfig) -> np.ndarray:
     out = np.empty((rgb.shape[0], 4) + rgb.shape[1:3], dtype=np.uint8)
     for start in range(0, rgb.shape[0], SFS_BATCH):
         chunk = torch.from_numpy(np.array(rgb[start : start + SFS_BATCH])).permute(0, 3, 1, 2)
-        depth = sfs_depth(chunk, iterations=config.sfs_iterations, slant_deg=config.sfs_slant_deg, tilt_deg=config.sfs_tilt_deg)
+        depth = sfs_depth(
+            chunk, iterations=config.sfs_iterations, slant_deg=config.sfs_slant_deg, tilt_deg=config.sfs_tilt_deg
+        )
         out[start : start + SFS_BATCH, :3] = chunk.numpy()
         out[start : start + SFS_BATCH, 3] = np.clip(np.round(depth[:, 0].numpy() * 255.0), 0, 255).astype(np.uint8)
     return out
@@ -125,7 +129,9 @@ class RGBDWindows(Dataset):
 
     def prepare(self) -> None:
         """Compute every sequence's RGB-D cache up front (with a progress bar), before workers start."""
-        for i in tqdm(range(self.num_sequences), desc="preprocess (SfS)", unit="seq", disable=not self.progress, leave=False):
+        for i in tqdm(
+            range(self.num_sequences), desc="preprocess (SfS)", unit="seq", disable=not self.progress, leave=False
+        ):
             self.rgbd(i)
 
     def __getitem__(self, index: int) -> dict[str, Any]:

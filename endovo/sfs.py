@@ -105,8 +105,10 @@ def tsai_shah(
     a stationary point.
     """
     if not isinstance(brightness, Tensor) or not brightness.is_floating_point():
-        raise TypeError(f"brightness must be a floating-point tensor, got {type(brightness).__name__}"
-                        + (f" of {brightness.dtype}" if isinstance(brightness, Tensor) else ""))
+        raise TypeError(
+            f"brightness must be a floating-point tensor, got {type(brightness).__name__}"
+            + (f" of {brightness.dtype}" if isinstance(brightness, Tensor) else "")
+        )
     if brightness.ndim < 2:
         raise ValueError(f"brightness must have shape (..., H, W), got {tuple(brightness.shape)}")
     given = iterations

@@ -25,9 +25,10 @@ from __future__ import annotations
 import math
 import os
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -219,8 +220,11 @@ def check_checkpoint_version(state: dict[str, Any], path: str | os.PathLike[str]
     """Refuse a checkpoint of another layout with a message naming the file (rather than a key mismatch)."""
     found = state.get("version")
     if found != CHECKPOINT_VERSION:
-        raise DatasetError(path, f"checkpoint version {found}, this code reads version {CHECKPOINT_VERSION} "
-                                 "(2: the pose regressor predicts standardised targets); train the model again")
+        raise DatasetError(
+            path,
+            f"checkpoint version {found}, this code reads version {CHECKPOINT_VERSION} "
+            "(2: the pose regressor predicts standardised targets); train the model again",
+        )
 
 
 def _subset(dataset: Dataset, count: int | None, generator: torch.Generator) -> Dataset:
@@ -363,8 +367,16 @@ def train(
     """
     ctx = distributed.setup(config.backend, config.device) if config.distributed else None
     try:
-        return _train(model, train_data, val_data, mean, config, extra_state, callbacks or _NoCallbacks(),
-                      ctx or distributed.Context.single(select_device(config.device)))
+        return _train(
+            model,
+            train_data,
+            val_data,
+            mean,
+            config,
+            extra_state,
+            callbacks or _NoCallbacks(),
+            ctx or distributed.Context.single(select_device(config.device)),
+        )
     finally:
         if ctx is not None:
             distributed.teardown(ctx)
@@ -377,10 +389,13 @@ def _epoch_loader(
 
     The global batches are those one process shuffles with `order` (drop_last unless one batch holds all).
     """
-    batches = distributed.global_batches(len(epoch_data), config.batch_size, order,
-                                         drop_last=len(epoch_data) > config.batch_size)
+    batches = distributed.global_batches(
+        len(epoch_data), config.batch_size, order, drop_last=len(epoch_data) > config.batch_size
+    )
     shards = [distributed.shard(batch, ctx.rank, ctx.world_size) for batch in batches]
-    loader = DataLoader(epoch_data, batch_sampler=shards, num_workers=config.num_workers, generator=_private_generator())
+    loader = DataLoader(
+        epoch_data, batch_sampler=shards, num_workers=config.num_workers, generator=_private_generator()
+    )
     return loader, [len(batch) for batch in batches]
 
 
@@ -404,7 +419,9 @@ def _train(
     train_targets = dataset_targets(train_data)  # one pass: the mean-motion baseline and the target statistics
     if config.standardize_targets and callable(getattr(model, "set_target_statistics", None)):
         seen, weights = augmented_target_distribution(train_targets, config.augment)  # what training will see
-        model.set_target_statistics(*target_statistics(seen, config.translation_scale, weights))  # resume reloads the same
+        model.set_target_statistics(
+            *target_statistics(seen, config.translation_scale, weights)
+        )  # resume reloads the same
     augmented = AugmentedWindows(train_data, config.augment, config.seed) if config.augment.active else None
     if augmented is not None:
         train_data = augmented
@@ -435,8 +452,14 @@ def _train(
     val_subset = _subset(val_data, config.val_windows, torch.Generator().manual_seed(config.seed))
     _, mm_t, mm_q = constant_prediction_loss(val_subset, baseline_motion, 1.0, config.translation_scale)
     stopped_early = False
-    epochs = tqdm(range(start_epoch, config.epochs + 1), desc="epochs", unit="epoch", disable=not (config.progress and main),
-                  initial=start_epoch - 1, total=config.epochs)
+    epochs = tqdm(
+        range(start_epoch, config.epochs + 1),
+        desc="epochs",
+        unit="epoch",
+        disable=not (config.progress and main),
+        initial=start_epoch - 1,
+        total=config.epochs,
+    )
     for epoch in epochs:
         if epoch - best_epoch > config.patience and best_epoch > 0:
             stopped_early = True
@@ -456,8 +479,18 @@ def _train(
         batches = tqdm(loader, desc=f"epoch {epoch}", unit="batch", leave=False, disable=not (config.progress and main))
         for index, batch in enumerate(batches):
             weight = distributed.shard_weight(batch["relative_pose"].shape[0], global_sizes[index], ctx.world_size)
-            losses = train_step(net, optimizer, batch, mean, beta, config.translation_scale, device,
-                                weight=weight, ctx=ctx if ctx.active else None, window_weight=config.window_weight)
+            losses = train_step(
+                net,
+                optimizer,
+                batch,
+                mean,
+                beta,
+                config.translation_scale,
+                device,
+                weight=weight,
+                ctx=ctx if ctx.active else None,
+                window_weight=config.window_weight,
+            )
             if not all(math.isfinite(v) for v in losses):
                 raise NonFiniteLossError(
                     f"epoch {epoch}, batch {index}: the loss is {losses[0]} (translation {losses[1]}, "
@@ -476,11 +509,14 @@ def _train(
         val_r2: dict[str, float] = {}
         val_loss, val_t, val_q = distributed.from_main(
             evaluate_loss(model, val_subset, mean, beta, config.batch_size, device, config.translation_scale, val_r2)
-            if main else (0.0, 0.0, 0.0),
+            if main
+            else (0.0, 0.0, 0.0),
             ctx,
         )
         if not all(math.isfinite(v) for v in (val_loss, val_t, val_q)):
-            raise NonFiniteLossError(f"epoch {epoch}: the validation loss is {val_loss}; the last good checkpoint is {last_path}")
+            raise NonFiniteLossError(
+                f"epoch {epoch}: the validation loss is {val_loss}; the last good checkpoint is {last_path}"
+            )
         record = EpochRecord(
             epoch=epoch,
             train_loss=float(train_loss),

@@ -44,7 +44,7 @@ class Trajectory:
         return self.poses_wc[:, :3, 3]
 
     @classmethod
-    def from_tum(cls, path: str | Path) -> "Trajectory":
+    def from_tum(cls, path: str | Path) -> Trajectory:
         """Read a strictly validated TUM file (errors name the file and line)."""
         timestamps, poses = read_tum_trajectory(path)
         return cls(timestamps, poses, {"source": str(path)})

@@ -97,8 +97,9 @@ def test_prediction_equals_the_model_on_whole_windows(reset_every: int | None) -
     model = EndoVO(lstm_hidden=16, dropout=0.0).eval()
     rgbd = np.random.default_rng(0).integers(0, 255, (7, 4, 32, 32), dtype=np.uint8)
     mean = torch.full((4,), 0.5)
-    got = predict_relative_poses(model, rgbd, mean, translation_scale=1000.0, reset_every=reset_every, chunk=4,
-                                 windows_per_batch=2)
+    got = predict_relative_poses(
+        model, rgbd, mean, translation_scale=1000.0, reset_every=reset_every, chunk=4, windows_per_batch=2
+    )
     assert got.relative_poses.shape == (6, 4, 4) and got.seconds_per_frame > 0
     frames = torch.from_numpy(rgbd).float()[None] / 255.0 - mean.view(1, 1, 4, 1, 1)
     pairs = torch.cat([frames[:, :-1], frames[:, 1:]], dim=2)

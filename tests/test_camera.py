@@ -156,7 +156,9 @@ def test_distortion_check_rejects_a_folding_lens(cameras) -> None:
     for camera in cameras.values():
         check_distortion_monotonic(camera)  # the presets are fine
     # the same k1 with a narrow field of view never reaches the fold (corner radius 0.35 < fold at 0.50)
-    narrow = base_camera(width=100, height=100, fx=200.0, fy=200.0, cx=49.5, cy=49.5, distortion=(-0.6, 0.0, 0.0, 0.0, 0.0))
+    narrow = base_camera(
+        width=100, height=100, fx=200.0, fy=200.0, cx=49.5, cy=49.5, distortion=(-0.6, 0.0, 0.0, 0.0, 0.0)
+    )
     check_distortion_monotonic(narrow)
 
 

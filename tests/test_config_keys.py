@@ -37,8 +37,12 @@ def test_generate_writes_where_training_and_evaluation_read(folder: str | None, 
     assert {p.parent.parent for p in written} == {expected}
     train = compose_config("train", [*overrides, "experiment=real_endovo"])
     evaluate = compose_config("evaluate", overrides)
-    readers = [(train, "train_data.train"), (train, "train_data.val"), (evaluate, "test_data"),
-               (evaluate, "baseline_train_data")]
+    readers = [
+        (train, "train_data.train"),
+        (train, "train_data.val"),
+        (evaluate, "test_data"),
+        (evaluate, "baseline_train_data"),
+    ]
     for cfg, key in readers:
         for entry in value(cfg, key):
             OmegaConf.update(cfg, key, [entry])

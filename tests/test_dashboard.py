@@ -102,7 +102,13 @@ def dashboard(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Dashboard]:
     """Server up, smoke data generated (while the server starts), one smoke training logged to it over HTTP."""
     root = tmp_path_factory.mktemp("dashboard")
     data = root / "data"
-    generate_cmd = [str(BIN / "endovo-generate"), "profile=smoke", f"data_root={data}", "progress=false", f"hydra.run.dir={root / 'hydra-generate'}"]
+    generate_cmd = [
+        str(BIN / "endovo-generate"),
+        "profile=smoke",
+        f"data_root={data}",
+        "progress=false",
+        f"hydra.run.dir={root / 'hydra-generate'}",
+    ]
     generate_log = root / "generate.log"
     with open(generate_log, "w") as out:
         generating = subprocess.Popen(generate_cmd, stdout=out, stderr=subprocess.STDOUT)
@@ -158,7 +164,9 @@ def open_run_charts(page: Any, dashboard: Dashboard, chart_filter: str) -> None:
     `compareRunsMode=CHART` its chart view.
     """
     query = urllib.parse.urlencode({"workflowType": "machine_learning", "compareRunsMode": "CHART"})
-    page.goto(f"{dashboard.server.url}/#/experiments/{dashboard.experiment_id}/runs?{query}", wait_until="domcontentloaded")
+    page.goto(
+        f"{dashboard.server.url}/#/experiments/{dashboard.experiment_id}/runs?{query}", wait_until="domcontentloaded"
+    )
     page.get_by_text(dashboard.run_name, exact=True).first.wait_for(timeout=45_000)
     close = page.get_by_role("button", name="Close", exact=True)  # the assistant panel that opens on a first visit
     if close.count() and close.first.is_visible():
@@ -225,5 +233,7 @@ def test_a_server_that_cannot_start_says_why_and_leaves_nothing_running(tmp_path
             started.append(server.pid)
     assert not started
     assert "address already in use" in str(raised.value).lower()
-    leftover = subprocess.run(["pgrep", "-f", f"--port {port}"], check=False, capture_output=True, text=True).stdout.split()
+    leftover = subprocess.run(
+        ["pgrep", "-f", f"--port {port}"], check=False, capture_output=True, text=True
+    ).stdout.split()
     assert [pid for pid in leftover if int(pid) != os.getpid()] == []

@@ -20,11 +20,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import TINY_NETWORK
 from hydra.utils import instantiate
 from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
-
-from conftest import TINY_NETWORK
 
 from bench.config import ConfigError, compose_config
 from bench.distributed import launch_rank
@@ -110,7 +109,9 @@ def test_shards_are_disjoint_contiguous_and_cover_the_batch() -> None:
         batch = list(range(100, 100 + size))
         for world in range(1, size + 1):
             parts = [shard(batch, rank, world) for rank in range(world)]
-            assert [i for part in parts for i in part] == batch  # in order: disjoint, covering, each rank a contiguous run
+            assert [
+                i for part in parts for i in part
+            ] == batch  # in order: disjoint, covering, each rank a contiguous run
             assert max(map(len, parts)) - min(map(len, parts)) <= 1 and min(map(len, parts)) >= 1
     with pytest.raises(ValueError, match="cannot be split over 3"):
         shard([1, 2], 2, 3)
@@ -140,8 +141,13 @@ def test_shard_weights_make_the_rank_average_the_global_mean() -> None:
 def test_global_batches_are_the_one_process_loader_order() -> None:
     """Every rank derives the same batches, and they are those one process's shuffled DataLoader yields."""
     for length, batch_size, drop_last in ((24, 8, True), (10, 4, True), (5, 8, False)):
-        loader = torch.utils.data.DataLoader(list(range(length)), batch_size=batch_size, shuffle=True,
-                                             generator=torch.Generator().manual_seed(7), drop_last=drop_last)
+        loader = torch.utils.data.DataLoader(
+            list(range(length)),
+            batch_size=batch_size,
+            shuffle=True,
+            generator=torch.Generator().manual_seed(7),
+            drop_last=drop_last,
+        )
         expected = [b.tolist() for b in loader]
         assert global_batches(length, batch_size, torch.Generator().manual_seed(7), drop_last) == expected
 
@@ -181,7 +187,8 @@ def test_a_resumed_ddp_run_follows_the_uninterrupted_path(data_root: Path, ddp_j
     resumed = load_checkpoint(resumed_folder / "ckpt" / "last.pt")
     uninterrupted = load_checkpoint(tmp_path / "ckpt" / "last.pt")
     for key in ("train_loss", "train_loss_t", "train_loss_q", "val_loss", "val_loss_t", "val_loss_q"):
-        np.testing.assert_allclose([r[key] for r in resumed["history"]], [r[key] for r in uninterrupted["history"]],
-                                   rtol=1e-6, err_msg=key)
+        np.testing.assert_allclose(
+            [r[key] for r in resumed["history"]], [r[key] for r in uninterrupted["history"]], rtol=1e-6, err_msg=key
+        )
     for name, tensor in uninterrupted["model"].items():
         torch.testing.assert_close(resumed["model"][name], tensor, rtol=1e-5, atol=1e-7, msg=name)

@@ -19,9 +19,15 @@ METHODS = ("simEndoVO", "realEndoVO", "GoogLeNet", "ResNet50", "ORB-SLAM3", "zer
 
 def reproduce(root: Path) -> subprocess.CompletedProcess:
     args = [
-        sys.executable, "-m", "bench.reproduce", "profile=smoke", f"data_root={root / 'data'}",
-        f"tracking.uri=sqlite:///{root / 'mlflow.db'}", "progress=false",
-        f"train.checkpoint_root={root / 'checkpoints'}", f"evaluate.work_dir={root / 'work'}",
+        sys.executable,
+        "-m",
+        "bench.reproduce",
+        "profile=smoke",
+        f"data_root={root / 'data'}",
+        f"tracking.uri=sqlite:///{root / 'mlflow.db'}",
+        "progress=false",
+        f"train.checkpoint_root={root / 'checkpoints'}",
+        f"evaluate.work_dir={root / 'work'}",
         f"report.out_dir={root / 'report'}",
     ]
     env = {**os.environ, "OMP_NUM_THREADS": "2"}
@@ -69,7 +75,9 @@ def test_runs_are_tracked_with_curves_and_trajectories(reproduced: tuple[Path, s
     assert report_runs and report_runs[0].info.status == "FINISHED"
 
 
-def test_a_second_run_reuses_data_trainings_and_evaluations(reproduced: tuple[Path, subprocess.CompletedProcess]) -> None:
+def test_a_second_run_reuses_data_trainings_and_evaluations(
+    reproduced: tuple[Path, subprocess.CompletedProcess],
+) -> None:
     root, _ = reproduced
     again = reproduce(root)
     assert again.returncode == 0, again.stderr[-3000:]
@@ -79,15 +87,23 @@ def test_a_second_run_reuses_data_trainings_and_evaluations(reproduced: tuple[Pa
 
 def evaluate_import(root: Path, folder: Path, *extra: str) -> subprocess.CompletedProcess:
     args = [
-        str(Path(sys.executable).with_name("endovo-evaluate")), "profile=smoke", f"data_root={root / 'data'}",
-        f"tracking.uri=sqlite:///{root / 'mlflow.db'}", f"work_dir={root / 'work'}", "study=imported", "progress=false",
+        str(Path(sys.executable).with_name("endovo-evaluate")),
+        "profile=smoke",
+        f"data_root={root / 'data'}",
+        f"tracking.uri=sqlite:///{root / 'mlflow.db'}",
+        f"work_dir={root / 'work'}",
+        "study=imported",
+        "progress=false",
         f"+methods.mySLAM={{kind: import, format: orbslam_tum, path: '{folder}', pattern: '{{sequence}}.txt'}}",
-        "run_methods=[mySLAM]", *extra,
+        "run_methods=[mySLAM]",
+        *extra,
     ]
     return subprocess.run(args, cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=300)
 
 
-def test_an_imported_slam_output_is_scored_with_sim3(reproduced: tuple[Path, subprocess.CompletedProcess], tmp_path: Path) -> None:
+def test_an_imported_slam_output_is_scored_with_sim3(
+    reproduced: tuple[Path, subprocess.CompletedProcess], tmp_path: Path
+) -> None:
     """A user's SLAM output (here: each test sequence's ground truth at half scale, in TUM files) is imported,
     aligned with Sim(3) and scores ~0 with a recovered scale of 2; a malformed file names its line."""
     from endovo.data.format import list_sequences, read_sequence
@@ -118,9 +134,15 @@ def test_baselines_never_learn_from_test_organs(reproduced: tuple[Path, subproce
     """constant_velocity's mean motion and ORB-SLAM3's vocabulary come from training splits only."""
     root, _ = reproduced
     args = [
-        str(Path(sys.executable).with_name("endovo-evaluate")), "profile=smoke", f"data_root={root / 'data'}",
-        f"tracking.uri=sqlite:///{root / 'mlflow.db'}", f"work_dir={root / 'work'}", "study=leak", "progress=false",
-        "baseline_train_data=[ex_vivo/test]", "run_methods=[constant_velocity]",
+        str(Path(sys.executable).with_name("endovo-evaluate")),
+        "profile=smoke",
+        f"data_root={root / 'data'}",
+        f"tracking.uri=sqlite:///{root / 'mlflow.db'}",
+        f"work_dir={root / 'work'}",
+        "study=leak",
+        "progress=false",
+        "baseline_train_data=[ex_vivo/test]",
+        "run_methods=[constant_velocity]",
     ]
     done = subprocess.run(args, cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=300)
     assert done.returncode == 2

@@ -69,6 +69,7 @@ def scaled(trajectory: Trajectory, factor: float) -> Trajectory:
 
 # --- invariants ---------------------------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("alignment", ev.ALIGNMENTS)
 def test_identical_trajectories_have_zero_error(alignment: str) -> None:
     gt = helix()
@@ -79,8 +80,9 @@ def test_identical_trajectories_have_zero_error(alignment: str) -> None:
         assert r.pairs > 0 and r.note is None
         assert r.translation.max == pytest.approx(0.0, abs=1e-6)
         assert r.rotation.max == pytest.approx(0.0, abs=1e-4)
-    assert result.coverage == ev.Coverage(gt_frames=len(gt), estimated_frames=len(gt), matched_pairs=len(gt),
-                                          fraction=1.0)
+    assert result.coverage == ev.Coverage(
+        gt_frames=len(gt), estimated_frames=len(gt), matched_pairs=len(gt), fraction=1.0
+    )
     assert (result.scale is None) == (alignment != "sim3")
 
 
@@ -117,8 +119,9 @@ def test_constant_per_step_scale_drift_grows_linearly_with_length() -> None:
     step, excess = 0.001, 0.05  # 1 mm per frame, the estimate moves 5 % too far each step
     gt = straight(101, step)
     est = straight(101, step * (1.0 + excess))
-    result = ev.evaluate(gt, est, method="drift", lengths_mm=(10.0, 20.0, 40.0, 80.0), alignment="none",
-                         rel_delta_tol=0.01)  # tight: evo would also accept a 9 mm pair for 10 mm at the end
+    result = ev.evaluate(
+        gt, est, method="drift", lengths_mm=(10.0, 20.0, 40.0, 80.0), alignment="none", rel_delta_tol=0.01
+    )  # tight: evo would also accept a 9 mm pair for 10 mm at the end
     for r in result.rpe:
         assert r.translation.rmse == pytest.approx(excess * r.length_mm, rel=1e-6)
         assert r.translation.max == pytest.approx(excess * r.length_mm, rel=1e-6)
@@ -129,8 +132,7 @@ def test_constant_per_step_rotation_drift_grows_linearly_with_length() -> None:
     step, yaw = 0.001, math.radians(0.1)
     gt = straight(101, step)
     est = straight(101, step, yaw_per_step_rad=yaw)
-    result = ev.evaluate(gt, est, method="drift", lengths_mm=(10.0, 20.0, 40.0), alignment="none",
-                         rel_delta_tol=0.01)
+    result = ev.evaluate(gt, est, method="drift", lengths_mm=(10.0, 20.0, 40.0), alignment="none", rel_delta_tol=0.01)
     for r in result.rpe:
         frames = r.length_mm / (step * 1000.0)
         assert r.rotation.rmse == pytest.approx(0.1 * frames, rel=1e-6)  # degrees
@@ -207,10 +209,22 @@ def test_metadata_comes_from_info_or_arguments() -> None:
     from_info = ev.evaluate(gt, est, method="m", lengths_mm=LENGTHS_MM)
     assert (from_info.sequence, from_info.trajectory_class, from_info.camera) == ("helix", "scan", "naneye")
     assert from_info.seconds_per_frame == pytest.approx(0.0053)
-    given = ev.evaluate(gt, est, method="m", lengths_mm=LENGTHS_MM, sequence="s2", trajectory_class="slow",
-                        camera="potensic_mini", seconds_per_frame=0.02)
-    assert (given.sequence, given.trajectory_class, given.camera, given.seconds_per_frame) == \
-        ("s2", "slow", "potensic_mini", 0.02)
+    given = ev.evaluate(
+        gt,
+        est,
+        method="m",
+        lengths_mm=LENGTHS_MM,
+        sequence="s2",
+        trajectory_class="slow",
+        camera="potensic_mini",
+        seconds_per_frame=0.02,
+    )
+    assert (given.sequence, given.trajectory_class, given.camera, given.seconds_per_frame) == (
+        "s2",
+        "slow",
+        "potensic_mini",
+        0.02,
+    )
 
 
 def test_evaluation_leaves_the_input_trajectories_untouched() -> None:
@@ -223,17 +237,31 @@ def test_evaluation_leaves_the_input_trajectories_untouched() -> None:
 
 # --- tidy frame and curves ------------------------------------------------------------------------------------
 
+
 def test_frame_has_stable_columns_and_mlflow_compatible_names() -> None:
     gt = helix(60)
-    result = ev.evaluate(gt, scaled(gt, 0.8), method="orbslam3", lengths_mm=LENGTHS_MM, alignment="sim3",
-                         seconds_per_frame=0.03)
+    result = ev.evaluate(
+        gt, scaled(gt, 0.8), method="orbslam3", lengths_mm=LENGTHS_MM, alignment="sim3", seconds_per_frame=0.03
+    )
     frame = ev.results_to_frame([result])
     assert tuple(frame.columns) == ev.FRAME_COLUMNS
     assert frame["value"].dtype == np.float64 and frame["length_mm"].dtype == np.float64
     metrics = set(frame.metric)
-    assert {"ate_rmse", "ate_mean", "ate_median", "ate_max", "sim3_scale", "coverage", "gt_frames",
-            "estimated_frames", "matched_pairs", "time_per_frame", "rpe_t_rmse", "rpe_r_rmse",
-            "rpe_pairs"} <= metrics
+    assert {
+        "ate_rmse",
+        "ate_mean",
+        "ate_median",
+        "ate_max",
+        "sim3_scale",
+        "coverage",
+        "gt_frames",
+        "estimated_frames",
+        "matched_pairs",
+        "time_per_frame",
+        "rpe_t_rmse",
+        "rpe_r_rmse",
+        "rpe_pairs",
+    } <= metrics
     ate = frame[frame.metric == "ate_rmse"].iloc[0]
     assert f"eval/{ate.metric}_{ate.unit}" == "eval/ate_rmse_mm" and math.isnan(ate.length_mm)
     assert ate.value == pytest.approx(result.ape.rmse)
@@ -249,8 +277,18 @@ def test_error_vs_length_averages_over_sequences_per_method_and_class() -> None:
     for method, excess in (("good", 0.01), ("bad", 0.1)):
         for cls, n in (("slow", 60), ("scan", 80), ("sharp", 100)):
             gt, est = straight(n, 0.001), straight(n, 0.001 * (1.0 + excess))
-            results.append(ev.evaluate(gt, est, method=method, sequence=f"{cls}{n}", trajectory_class=cls,
-                                       camera="naneye", lengths_mm=(10.0, 70.0), rel_delta_tol=0.01))
+            results.append(
+                ev.evaluate(
+                    gt,
+                    est,
+                    method=method,
+                    sequence=f"{cls}{n}",
+                    trajectory_class=cls,
+                    camera="naneye",
+                    lengths_mm=(10.0, 70.0),
+                    rel_delta_tol=0.01,
+                )
+            )
     frame = ev.results_to_frame(results)
     overall = ev.error_vs_length(frame)
     assert set(overall.trajectory_class) == {"all"}
@@ -263,14 +301,25 @@ def test_error_vs_length_averages_over_sequences_per_method_and_class() -> None:
     by_class = ev.error_vs_length(frame, per_class=True)
     assert set(by_class.trajectory_class) == {"all", "slow", "scan", "sharp"}
     assert set(by_class.metric) == set(ev.CURVE_METRICS)
-    slow_70 = by_class[(by_class.trajectory_class == "slow") & (by_class.length_mm == 70.0)
-                       & (by_class.metric == "rpe_t_rmse")]
+    slow_70 = by_class[
+        (by_class.trajectory_class == "slow") & (by_class.length_mm == 70.0) & (by_class.metric == "rpe_t_rmse")
+    ]
     assert slow_70.value.isna().all() and (slow_70.missing == 1).all()
-    assert {"method", "trajectory_class", "alignment", "metric", "length_mm", "unit", "value", "sequences",
-            "missing"} == set(by_class.columns)
+    assert {
+        "method",
+        "trajectory_class",
+        "alignment",
+        "metric",
+        "length_mm",
+        "unit",
+        "value",
+        "sequences",
+        "missing",
+    } == set(by_class.columns)
 
 
 # --- equality with the evo command line ------------------------------------------------------------------------
+
 
 def run_evo(tool: str, args: list[str], tmp_path: Path, name: str) -> tuple[dict[str, float], np.ndarray | None]:
     """Run evo_ape / evo_rpe (next to this interpreter) with --save_results; its stats and Sim(3) transform."""
@@ -279,8 +328,14 @@ def run_evo(tool: str, args: list[str], tmp_path: Path, name: str) -> tuple[dict
         pytest.skip(f"{tool} not found next to {sys.executable}")
     out = tmp_path / f"{name}.zip"
     env = {"HOME": str(tmp_path), "PATH": str(EVO_BIN), "MPLBACKEND": "Agg"}  # evo writes ~/.evo settings
-    completed = subprocess.run([str(executable), *args, "--save_results", str(out), "--no_warnings"],
-                               capture_output=True, text=True, env=env, timeout=120, check=False)
+    completed = subprocess.run(
+        [str(executable), *args, "--save_results", str(out), "--no_warnings"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+        check=False,
+    )
     assert completed.returncode == 0, completed.stdout + completed.stderr
     with zipfile.ZipFile(out) as archive:
         stats = json.loads(archive.read("stats.json"))
@@ -321,8 +376,9 @@ def test_ape_equals_evo_ape_cli(alignment: str, tum_pair: tuple[Path, Path], tmp
     gt_path, est_path = tum_pair
     gt, est = Trajectory.from_tum(gt_path), Trajectory.from_tum(est_path)
     ours = ev.evaluate(gt, est, method="m", lengths_mm=(), alignment=alignment)
-    stats, transform = run_evo("evo_ape", ["tum", str(gt_path), str(est_path), *ALIGN_FLAGS[alignment]],
-                               tmp_path, "ape")
+    stats, transform = run_evo(
+        "evo_ape", ["tum", str(gt_path), str(est_path), *ALIGN_FLAGS[alignment]], tmp_path, "ape"
+    )
     assert_stats_equal(ours.ape, stats, 1000.0)
     assert ours.ape.count == ours.coverage.matched_pairs == 135
     if alignment == "sim3":
@@ -335,8 +391,18 @@ def test_rpe_equals_evo_rpe_cli(alignment: str, tum_pair: tuple[Path, Path], tmp
     gt_path, est_path = tum_pair
     gt, est = Trajectory.from_tum(gt_path), Trajectory.from_tum(est_path)
     (ours,) = ev.evaluate(gt, est, method="m", lengths_mm=(20.0,), alignment=alignment).rpe
-    common = ["tum", str(gt_path), str(est_path), *ALIGN_FLAGS[alignment], "--delta", "0.02", "--delta_unit", "m",
-              "--all_pairs", "--pairs_from_reference"]
+    common = [
+        "tum",
+        str(gt_path),
+        str(est_path),
+        *ALIGN_FLAGS[alignment],
+        "--delta",
+        "0.02",
+        "--delta_unit",
+        "m",
+        "--all_pairs",
+        "--pairs_from_reference",
+    ]
     translation, _ = run_evo("evo_rpe", [*common, "-r", "trans_part"], tmp_path, "rpe_t")
     rotation, _ = run_evo("evo_rpe", [*common, "-r", "angle_deg"], tmp_path, "rpe_r")
     assert ours.pairs > 50
@@ -347,24 +413,44 @@ def test_rpe_equals_evo_rpe_cli(alignment: str, tum_pair: tuple[Path, Path], tmp
 def test_rpe_pairs_from_estimate_equals_evo_rpe_default(tum_pair: tuple[Path, Path], tmp_path: Path) -> None:
     gt_path, est_path = tum_pair
     gt, est = Trajectory.from_tum(gt_path), Trajectory.from_tum(est_path)
-    (ours,) = ev.evaluate(gt, est, method="m", lengths_mm=(20.0,), alignment="sim3",
-                          pairs_from_reference=False).rpe
-    stats, _ = run_evo("evo_rpe", ["tum", str(gt_path), str(est_path), "-as", "--delta", "0.02", "--delta_unit",
-                                   "m", "--all_pairs"], tmp_path, "rpe_est")
+    (ours,) = ev.evaluate(gt, est, method="m", lengths_mm=(20.0,), alignment="sim3", pairs_from_reference=False).rpe
+    stats, _ = run_evo(
+        "evo_rpe",
+        ["tum", str(gt_path), str(est_path), "-as", "--delta", "0.02", "--delta_unit", "m", "--all_pairs"],
+        tmp_path,
+        "rpe_est",
+    )
     assert_stats_equal(ours.translation, stats, 1000.0)
 
 
 # --- real files (evo's test data) -------------------------------------------------------------------------
 
+
 def test_real_orb_slam_keyframes_equal_evo_cli(shared_data: Path, tmp_path: Path) -> None:
     folder = shared_data / "evo_testdata"
     gt_path, est_path = folder / "freiburg1_xyz-groundtruth.txt", folder / "freiburg1_xyz-ORB_kf_mono.txt"
     gt, est = Trajectory.from_tum(gt_path), Trajectory.from_tum(est_path)
-    result = ev.evaluate(gt, est, method="orbslam2_mono", sequence="fr1_xyz", lengths_mm=(100.0, 10000.0),
-                         alignment="sim3")
+    result = ev.evaluate(
+        gt, est, method="orbslam2_mono", sequence="fr1_xyz", lengths_mm=(100.0, 10000.0), alignment="sim3"
+    )
     ape, transform = run_evo("evo_ape", ["tum", str(gt_path), str(est_path), "-as"], tmp_path, "ape")
-    rpe, _ = run_evo("evo_rpe", ["tum", str(gt_path), str(est_path), "-as", "--delta", "0.1", "--delta_unit", "m",
-                                 "--all_pairs", "--pairs_from_reference"], tmp_path, "rpe")
+    rpe, _ = run_evo(
+        "evo_rpe",
+        [
+            "tum",
+            str(gt_path),
+            str(est_path),
+            "-as",
+            "--delta",
+            "0.1",
+            "--delta_unit",
+            "m",
+            "--all_pairs",
+            "--pairs_from_reference",
+        ],
+        tmp_path,
+        "rpe",
+    )
     assert_stats_equal(result.ape, ape, 1000.0)
     assert result.scale == pytest.approx(sim3_scale(transform), rel=1e-9)
     assert_stats_equal(result.rpe[0].translation, rpe, 1000.0)
@@ -384,8 +470,14 @@ def test_real_kitti_ape_equals_evo_saved_result(shared_data: Path) -> None:
         poses[:, :3, :] = rows
         return Trajectory(times, poses)
 
-    result = ev.evaluate(kitti("KITTI_00_gt.txt"), kitti("KITTI_00_ORB.txt"), method="orbslam2_stereo",
-                         sequence="kitti00", lengths_mm=(), alignment="se3")
+    result = ev.evaluate(
+        kitti("KITTI_00_gt.txt"),
+        kitti("KITTI_00_ORB.txt"),
+        method="orbslam2_stereo",
+        sequence="kitti00",
+        lengths_mm=(),
+        alignment="se3",
+    )
     with zipfile.ZipFile(folder / "res_files" / "orb_ape.zip") as archive:
         info = json.loads(archive.read("info.json"))
         stats = json.loads(archive.read("stats.json"))
@@ -396,6 +488,11 @@ def test_real_kitti_ape_equals_evo_saved_result(shared_data: Path) -> None:
 
 def test_evaluate_imports_neither_hydra_nor_mlflow() -> None:
     code = "import sys, endovo.evaluate; print(any(m.split('.')[0] in ('hydra', 'mlflow') for m in sys.modules))"
-    completed = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                               cwd=Path(__file__).resolve().parents[1])
+    completed = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=Path(__file__).resolve().parents[1],
+    )
     assert completed.stdout.strip() == "False"

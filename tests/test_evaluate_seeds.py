@@ -7,9 +7,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from mlflow.tracking import MlflowClient
-
 from conftest import TINY_NETWORK
+from mlflow.tracking import MlflowClient
 
 from bench.config import ConfigError, compose_config
 from bench.evaluate import find_training_run
@@ -24,16 +23,27 @@ def store_uri(folder: Path) -> str:
 
 
 def evaluate_config(data_root: Path, folder: Path, *extra: str):
-    return compose_config("evaluate", ["profile=smoke", f"data_root={data_root}", f"tracking.uri={store_uri(folder)}",
-                                       f"work_dir={folder / 'work'}", f"study={STUDY}", "progress=false",
-                                       "run_methods=[realEndoVO,zero_motion]", *extra])
+    return compose_config(
+        "evaluate",
+        [
+            "profile=smoke",
+            f"data_root={data_root}",
+            f"tracking.uri={store_uri(folder)}",
+            f"work_dir={folder / 'work'}",
+            f"study={STUDY}",
+            "progress=false",
+            "run_methods=[realEndoVO,zero_motion]",
+            *extra,
+        ],
+    )
 
 
 def evaluation_runs(folder: Path) -> list:
     client = MlflowClient(store_uri(folder))
     experiment = client.get_experiment_by_name(STUDY)
-    return client.search_runs([experiment.experiment_id], "tags.run_type = 'evaluation'",
-                              order_by=["attributes.start_time ASC"])
+    return client.search_runs(
+        [experiment.experiment_id], "tags.run_type = 'evaluation'", order_by=["attributes.start_time ASC"]
+    )
 
 
 @pytest.fixture(scope="module")
@@ -42,9 +52,20 @@ def trained(data_root: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[
     folder = tmp_path_factory.mktemp("seeds")
     runs = {}
     for seed in (0, 1):
-        cfg = compose_config("train", ["profile=smoke", *TINY_NETWORK, "progress=false", "experiment=real_endovo",
-                                       "profile.train.epochs=1", f"seed={seed}", f"data_root={data_root}",
-                                       f"tracking.uri={store_uri(folder)}", f"checkpoint_root={folder / 'ckpt'}"])
+        cfg = compose_config(
+            "train",
+            [
+                "profile=smoke",
+                *TINY_NETWORK,
+                "progress=false",
+                "experiment=real_endovo",
+                "profile.train.epochs=1",
+                f"seed={seed}",
+                f"data_root={data_root}",
+                f"tracking.uri={store_uri(folder)}",
+                f"checkpoint_root={folder / 'ckpt'}",
+            ],
+        )
         runs[seed] = train(cfg)["run_id"]
     return folder, runs
 
@@ -74,8 +95,9 @@ def test_each_seed_is_its_own_evaluation_run_of_its_training_run(trained, evalua
     assert "seed" not in zero.data.tags and zero.data.tags["method"] == "zero_motion"
 
 
-def test_a_second_evaluation_reuses_every_finished_run(data_root: Path, trained, evaluated: dict,
-                                                       capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_second_evaluation_reuses_every_finished_run(
+    data_root: Path, trained, evaluated: dict, capsys: pytest.CaptureFixture[str]
+) -> None:
     folder, _ = trained
     before = {r.info.run_id for r in evaluation_runs(folder)}
     again = evaluate(evaluate_config(data_root, folder, "seeds=[0,1]"))
@@ -84,8 +106,9 @@ def test_a_second_evaluation_reuses_every_finished_run(data_root: Path, trained,
     assert capsys.readouterr().out.count("already evaluated") == 3
 
 
-def test_a_seed_without_a_training_run_is_refused_before_anything_is_evaluated(data_root: Path, trained,
-                                                                                evaluated: dict) -> None:
+def test_a_seed_without_a_training_run_is_refused_before_anything_is_evaluated(
+    data_root: Path, trained, evaluated: dict
+) -> None:
     folder, _ = trained
     before = len(evaluation_runs(folder))
     with pytest.raises(ConfigError, match=r"no FINISHED 'real_endovo' training run at profile 'smoke' with seed 2"):

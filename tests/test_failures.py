@@ -23,16 +23,20 @@ def entry(error: BaseException | None) -> str:
 
 def test_a_user_error_exits_with_its_status_and_one_line_naming_the_key(capsys: pytest.CaptureFixture) -> None:
     assert entry(None) == "done"
-    for error, code in ((ConfigError("config key seeds: expected a list"), 2), (DatasetError("/d/x", "missing"), 2),
-                        (Diverged("loss is nan"), 3)):
+    for error, code in (
+        (ConfigError("config key seeds: expected a list"), 2),
+        (DatasetError("/d/x", "missing"), 2),
+        (Diverged("loss is nan"), 3),
+    ):
         with pytest.raises(SystemExit) as exited:
             entry(error)
         assert exited.value.code == code
         assert capsys.readouterr().err == f"endovo-test: error: {error}\n"
 
 
-def test_inside_a_multirun_job_the_error_is_raised_so_the_other_jobs_go_on(monkeypatch: pytest.MonkeyPatch,
-                                                                            capsys: pytest.CaptureFixture) -> None:
+def test_inside_a_multirun_job_the_error_is_raised_so_the_other_jobs_go_on(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
     monkeypatch.setattr(failures, "in_multirun", lambda: True)
     with pytest.raises(JobError, match="endovo-test: error: config key x"):
         entry(ConfigError("config key x: wrong"))

@@ -38,8 +38,15 @@ def synthetic_sequence(name: str = "seq", n: int = N_FRAMES, seed: int = 0) -> S
     """Random images, stomach-range depth and random poses: nothing the format could get right by luck."""
     rng = np.random.default_rng(seed)
     camera = CameraModel(
-        width=WIDTH, height=HEIGHT, fx=21.25, fy=21.5, cx=19.5, cy=14.25,
-        distortion=(-0.2, 0.03, 0.001, -0.0005, 0.0), fps=44.0, name="naneye",
+        width=WIDTH,
+        height=HEIGHT,
+        fx=21.25,
+        fy=21.5,
+        cx=19.5,
+        cy=14.25,
+        distortion=(-0.2, 0.03, 0.001, -0.0005, 0.0),
+        fps=44.0,
+        name="naneye",
     )
     depth = rng.uniform(0.003, 0.25, (n, HEIGHT, WIDTH)).astype(np.float32)
     depth[:, 0, 0] = 0.0  # unknown

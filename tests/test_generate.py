@@ -25,8 +25,8 @@ import yaml
 
 from bench.config import ConfigError, compose_config, value
 from bench.generate import run
-from bench.simulated_data import simulation_specs
 from bench.paths import PROJECT_ROOT, resolve_path
+from bench.simulated_data import simulation_specs
 from endovo.camera import CameraModel
 from endovo.data.format import PARTIAL_MARKER, is_complete, read_meta, read_sequence, verify_digest
 from endovo.geometry import poses_from_translations_quaternions
@@ -57,7 +57,12 @@ ONE_ORGAN = [
     "workers=1",
 ]
 META_KEYS = {"domain", "organ_id", "camera", "trajectory_class", "seed", "generator_version", "content_digest"}
-NATIVE_SIZES = {"naneye": (250, 250), "misumi_v3506": (400, 400), "misumi_v5506": (640, 480), "potensic_mini": (1280, 720)}
+NATIVE_SIZES = {
+    "naneye": (250, 250),
+    "misumi_v3506": (400, 400),
+    "misumi_v5506": (640, 480),
+    "potensic_mini": (1280, 720),
+}
 SPLITS = {"train", "val", "test"}
 
 
@@ -115,7 +120,9 @@ def partial_dirs(root: Path) -> list[Path]:
 
 def mtimes(root: Path, skip: tuple[str, ...] = ()) -> dict[str, int]:
     """Modification times of every file under root (names in `skip` left out)."""
-    return {str(p.relative_to(root)): p.stat().st_mtime_ns for p in root.rglob("*") if p.is_file() and p.name not in skip}
+    return {
+        str(p.relative_to(root)): p.stat().st_mtime_ns for p in root.rglob("*") if p.is_file() and p.name not in skip
+    }
 
 
 def specs_for(overrides: list[str]) -> list:
@@ -272,7 +279,9 @@ def test_cli_generates_every_sequence_in_the_cache_format(tiny_build: tuple[Path
         meta = read_meta(folder)
         assert meta is not None and META_KEYS <= set(meta)
         assert (meta["domain"], meta["camera"], meta["trajectory_class"]) == (
-            spec.domain.name, spec.camera_preset, spec.trajectory.name
+            spec.domain.name,
+            spec.camera_preset,
+            spec.trajectory.name,
         )
         assert is_complete(folder, spec.spec_hash()) and verify_digest(folder)
         sequence = read_sequence(folder)
@@ -354,6 +363,7 @@ INTERRUPTIBLE = [
 def busy_processes_in(folder: Path, window_s: float = 1.0) -> list[int]:
     """Processes whose working directory is `folder` (a run's workers inherit its cwd) that used CPU time
     during `window_s`: idle orphans blocked on the dead pool's pipes are harmless, rendering ones are not."""
+
     def cpu_ticks() -> dict[int, int]:
         ticks = {}
         for entry in Path("/proc").iterdir():
@@ -379,8 +389,14 @@ def test_killed_run_leaves_no_half_sequence_and_a_rerun_completes(workers: int, 
     worker notices its launcher is gone, stops, and removes its own partial folder."""
     data_root = tmp_path / "data"
     env = {k: v for k, v in os.environ.items() if k not in ("ENDOVO_DATA", "HYDRA_FULL_ERROR")}
-    args = [str(GENERATE), *INTERRUPTIBLE, f"workers={workers}", f"data_root={data_root}", "progress=false",
-            f"hydra.run.dir={tmp_path / 'h'}"]
+    args = [
+        str(GENERATE),
+        *INTERRUPTIBLE,
+        f"workers={workers}",
+        f"data_root={data_root}",
+        "progress=false",
+        f"hydra.run.dir={tmp_path / 'h'}",
+    ]
     stderr_path = tmp_path / "stderr.txt"
     with stderr_path.open("w") as stderr:
         process = subprocess.Popen(args, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=stderr)
@@ -402,7 +418,9 @@ def test_killed_run_leaves_no_half_sequence_and_a_rerun_completes(workers: int, 
     deadline = time.monotonic() + 30
     while busy_processes_in(tmp_path) and time.monotonic() < deadline:
         time.sleep(0.5)
-    assert not busy_processes_in(tmp_path), f"processes kept working after the killed run: {busy_processes_in(tmp_path)}"
+    assert not busy_processes_in(tmp_path), (
+        f"processes kept working after the killed run: {busy_processes_in(tmp_path)}"
+    )
 
     specs = specs_for(INTERRUPTIBLE)
     visible = sequence_dirs(data_root)
@@ -484,7 +502,9 @@ def write_tum_folder(root: Path, frames: int = 4) -> tuple[Path, CameraModel, np
         depth_lines.append(f"{stamp + 0.004:.6f} depth/{stamp + 0.004:.6f}.png")
         depths.append(depth_png.astype(np.float64) / 5000.0)
         half = np.radians(3.0 * k) / 2
-        gt_lines.append(f"{stamp + 0.001:.4f} {0.1 * k:.6f} 0.02 {-0.05 * k:.6f} 0 {np.sin(half):.9f} 0 {np.cos(half):.9f}")
+        gt_lines.append(
+            f"{stamp + 0.001:.4f} {0.1 * k:.6f} 0.02 {-0.05 * k:.6f} 0 {np.sin(half):.9f} 0 {np.cos(half):.9f}"
+        )
     (root / "rgb.txt").write_text("\n".join(rgb_lines) + "\n")
     (root / "depth.txt").write_text("\n".join(depth_lines) + "\n")
     (root / "groundtruth.txt").write_text("\n".join(gt_lines) + "\n")
@@ -495,8 +515,14 @@ def write_tum_folder(root: Path, frames: int = 4) -> tuple[Path, CameraModel, np
 TUM_SOURCE = ["data=tum_rgbd", "data.path={tmp}/source/tiny", "data.camera={tmp}/source/tiny_camera.yaml"]
 BAD_INPUT = {
     "external data without a path": (["data=endoslam_unity"], ["data.path"]),
-    "missing source folder": (["data=endoslam_unity", "data.path={tmp}/no_such_folder"], ["data.path", "no_such_folder"]),
-    "unknown domain": (["profile=smoke", "data.datasets.ex_vivo.domain=colon"], ["data.datasets.ex_vivo.domain", "colon"]),
+    "missing source folder": (
+        ["data=endoslam_unity", "data.path={tmp}/no_such_folder"],
+        ["data.path", "no_such_folder"],
+    ),
+    "unknown domain": (
+        ["profile=smoke", "data.datasets.ex_vivo.domain=colon"],
+        ["data.datasets.ex_vivo.domain", "colon"],
+    ),
     "impossible field of view": (["profile=smoke", "data.cameras.naneye.hfov_deg=200"], ["data.cameras.naneye", "200"]),
     "one frame per pair": (["profile=smoke", "profile.ex_vivo.frames_per_pair=1"], ["frames_per_pair"]),
     "bad on_missing_pose": (

@@ -34,8 +34,11 @@ def known(n: int = N) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Timestamps at 30 Hz, translations, x y z w unit quaternions (w > 0) and the 4x4 camera-to-world poses."""
     times = BASE + np.arange(n) / 30.0
     translations = np.stack([0.01 * np.arange(n), -0.02 * np.arange(n), 0.5 + 0.003 * np.arange(n) ** 2], axis=1)
-    rotations = Rotation.from_rotvec(np.stack([np.radians(5.0 * np.arange(n)), np.radians(-3.0 * np.arange(n)),
-                                               np.full(n, np.radians(20.0))], axis=1))
+    rotations = Rotation.from_rotvec(
+        np.stack(
+            [np.radians(5.0 * np.arange(n)), np.radians(-3.0 * np.arange(n)), np.full(n, np.radians(20.0))], axis=1
+        )
+    )
     quaternions = rotations.as_quat()
     quaternions[quaternions[:, 3] < 0] *= -1
     poses = np.tile(np.eye(4), (n, 1, 1))
@@ -88,14 +91,21 @@ def pose_stamped(stamp_s: float, t, q, seq: int = 0, header: bool = True):
         header=types["std_msgs/msg/Header"](seq=seq, stamp=stamp, frame_id="world" if header else ""),
         pose=types["geometry_msgs/msg/Pose"](
             position=types["geometry_msgs/msg/Point"](x=float(t[0]), y=float(t[1]), z=float(t[2])),
-            orientation=types["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]),
-                                                               w=float(q[3])),
+            orientation=types["geometry_msgs/msg/Quaternion"](
+                x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])
+            ),
         ),
     )
 
 
-def write_pose_bag(path: Path, topic: str = "/lsd_slam/pose", header: bool = True, quaternion_scale: float = 1.0,
-                   record_delay: float = 0.02, extra_topic: str | None = None) -> Path:
+def write_pose_bag(
+    path: Path,
+    topic: str = "/lsd_slam/pose",
+    header: bool = True,
+    quaternion_scale: float = 1.0,
+    record_delay: float = 0.02,
+    extra_topic: str | None = None,
+) -> Path:
     """A ROS 1 bag as `rosbag record /lsd_slam/pose` makes it: PoseStamped messages, record time after the image."""
     times, t, q, _ = known()
     with Bag1Writer(path) as writer:
@@ -106,8 +116,9 @@ def write_pose_bag(path: Path, topic: str = "/lsd_slam/pose", header: bool = Tru
             writer.write(other, int(times[0] * 1e9), TYPESTORE.serialize_ros1(text, "std_msgs/msg/String"))
         for k in range(N):
             msg = pose_stamped(times[k], t[k], q[k] * quaternion_scale, seq=k, header=header)
-            writer.write(connection, round((times[k] + record_delay) * 1e9),
-                         TYPESTORE.serialize_ros1(msg, POSE_STAMPED))
+            writer.write(
+                connection, round((times[k] + record_delay) * 1e9), TYPESTORE.serialize_ros1(msg, POSE_STAMPED)
+            )
     return path
 
 
@@ -274,8 +285,11 @@ def test_bag_timestamps_going_backwards(tmp_path):
     with Bag1Writer(path) as writer:
         connection = writer.add_connection("/lsd_slam/pose", POSE_STAMPED, typestore=TYPESTORE)
         for k, stamp in enumerate([times[0], times[2], times[1]]):
-            writer.write(connection, int((times[k] + 1.0) * 1e9),
-                         TYPESTORE.serialize_ros1(pose_stamped(stamp, t[k], q[k]), POSE_STAMPED))
+            writer.write(
+                connection,
+                int((times[k] + 1.0) * 1e9),
+                TYPESTORE.serialize_ros1(pose_stamped(stamp, t[k], q[k]), POSE_STAMPED),
+            )
     with pytest.raises(DatasetError, match=r"back\.bag: message 3: timestamp .* goes backwards"):
         load_trajectory("lsd_slam_bag", path)
 
@@ -375,8 +389,11 @@ def test_check_timestamps_match(tmp_path):
     trajectory = load_trajectory("orbslam_tum", write_lines(tmp_path / "KeyFrameTrajectory.txt", lines))
     times = known()[0]
     check_timestamps_match(trajectory, times + 0.004)
-    with pytest.raises(DatasetError, match=r"KeyFrameTrajectory\.txt:5: timestamp .* matches no ground-truth "
-                                           r"timestamp of gt\.txt within 0\.01 s .*3 of 6 poses unmatched"):
+    with pytest.raises(
+        DatasetError,
+        match=r"KeyFrameTrajectory\.txt:5: timestamp .* matches no ground-truth "
+        r"timestamp of gt\.txt within 0\.01 s .*3 of 6 poses unmatched",
+    ):
         check_timestamps_match(trajectory, np.delete(times, [3, 4, 5]), reference_name="gt.txt")
     check_timestamps_match(trajectory, np.delete(times, [4, 5]), ignore_outside_reference=True)
     with pytest.raises(DatasetError, match=r"KeyFrameTrajectory\.txt:4: .*3 of 6"):
@@ -519,7 +536,9 @@ def test_each_import_config_documents_an_evaluation_override_that_works(name):
     from bench.config import compose_config
     from bench.evaluate import method_specs
 
-    lines = [line for line in (CONF / f"{name}.yaml").read_text().splitlines() if line.startswith("#   endovo-evaluate '")]
+    lines = [
+        line for line in (CONF / f"{name}.yaml").read_text().splitlines() if line.startswith("#   endovo-evaluate '")
+    ]
     assert len(lines) == 1, f"conf/baseline/{name}.yaml: no `endovo-evaluate '+methods.X=...'` usage line"
     override = lines[0].split("'")[1]
     method = override.split("=", 1)[0].removeprefix("+methods.")

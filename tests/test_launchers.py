@@ -27,7 +27,10 @@ LAUNCHERS: dict[str, tuple[str, dict[str, object]]] = {
     "joblib": (JOBLIB, {"n_jobs": -1}),
     "parallel": (JOBLIB, {"n_jobs": 2, "prefer": "processes"}),
     "submitit_slurm": (SLURM, {"partition": None, "timeout_min": 60}),
-    "slurm": (SLURM, {"partition": "gpu", "timeout_min": 240, "gpus_per_node": 1, "tasks_per_node": 1, "array_parallelism": 16}),
+    "slurm": (
+        SLURM,
+        {"partition": "gpu", "timeout_min": 240, "gpus_per_node": 1, "tasks_per_node": 1, "array_parallelism": 16},
+    ),
 }
 
 

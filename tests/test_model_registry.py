@@ -12,8 +12,12 @@ from endovo.models.endovo_net import EndoVO
 
 
 def test_the_projects_models_are_rebuilt() -> None:
-    config = {"_target_": "endovo.models.endovo_net.EndoVO", "lstm_hidden": 16, "stem_channels": [8, 16],
-              "inception_widths": [[8, 8, 8, 4, 4, 4]] * 3}
+    config = {
+        "_target_": "endovo.models.endovo_net.EndoVO",
+        "lstm_hidden": 16,
+        "stem_channels": [8, 16],
+        "inception_widths": [[8, 8, 8, 4, 4, 4]] * 3,
+    }
     model = model_from_config(config, "best.pt")
     assert isinstance(model, EndoVO) and model.lstm.hidden_size == 16
 
@@ -21,25 +25,37 @@ def test_the_projects_models_are_rebuilt() -> None:
 @pytest.mark.parametrize("target", ["pathlib.Path.write_text", "builtins.open", "shutil.copy", "os.system", None, 3])
 def test_a_foreign_target_is_refused_and_runs_nothing(tmp_path: Path, target: object) -> None:
     victim = tmp_path / "written.txt"
-    config = {"_target_": target, "self": str(victim), "data": "owned", "file": str(victim), "src": __file__,
-              "dst": str(victim), "command": f"touch {victim}"}
+    config = {
+        "_target_": target,
+        "self": str(victim),
+        "data": "owned",
+        "file": str(victim),
+        "src": __file__,
+        "dst": str(victim),
+        "command": f"touch {victim}",
+    }
     with pytest.raises(DatasetError, match="not one of the project's models"):
         model_from_config(config, tmp_path / "best.pt")
     assert not victim.exists()
 
 
-@pytest.mark.parametrize(("key", "value", "message"), [
-    ("lstm_hidden", {"_target_": "builtins.open", "file": "x"}, "not plain data"),
-    ("_args_", ["x"], "not a parameter"),
-    ("path", "/etc/passwd", "not a parameter"),
-    ("lstm_hidden", -3, "does not build"),
-])
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("lstm_hidden", {"_target_": "builtins.open", "file": "x"}, "not plain data"),
+        ("_args_", ["x"], "not a parameter"),
+        ("path", "/etc/passwd", "not a parameter"),
+        ("lstm_hidden", -3, "does not build"),
+    ],
+)
 def test_keywords_must_be_plain_parameters(key: str, value: object, message: str) -> None:
     with pytest.raises(DatasetError, match=message):
         model_from_config({"_target_": "endovo.models.endovo_net.EndoVO", key: value}, "best.pt")
 
 
 def test_a_weights_path_in_the_file_is_not_followed(tmp_path: Path) -> None:
-    model = model_from_config({"_target_": "baselines.cnn_regressors.googlenet_pose",
-                               "weights_path": str(tmp_path / "missing.pth")}, "best.pt")
+    model = model_from_config(
+        {"_target_": "baselines.cnn_regressors.googlenet_pose", "weights_path": str(tmp_path / "missing.pth")},
+        "best.pt",
+    )
     assert model is not None  # built without reading the named file (it does not exist)

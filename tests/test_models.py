@@ -236,7 +236,9 @@ def test_quantized_copy_runs_and_stays_close():
 
 def test_canonicalize_quaternion():
     q = torch.tensor([[0.1, 0.2, 0.3, -0.9], [0.1, 0.2, 0.3, 0.9]])
-    torch.testing.assert_close(canonicalize_quaternion(q), torch.tensor([[-0.1, -0.2, -0.3, 0.9], [0.1, 0.2, 0.3, 0.9]]))
+    torch.testing.assert_close(
+        canonicalize_quaternion(q), torch.tensor([[-0.1, -0.2, -0.3, 0.9], [0.1, 0.2, 0.3, 0.9]])
+    )
 
 
 def test_loss_is_zero_for_identical_inputs():

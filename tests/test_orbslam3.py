@@ -21,9 +21,9 @@ import yaml
 
 pytest.importorskip("pyorbslam3", reason="the pyorbslam3 wheel (a declared dependency) is not installed")
 
-from evo.core.geometry import umeyama_alignment  # noqa: E402
+from evo.core.geometry import umeyama_alignment
 
-from baselines.orbslam3 import (  # noqa: E402
+from baselines.orbslam3 import (
     ConfigValueError,
     ExtractorParams,
     OrbSlam3Baseline,
@@ -35,24 +35,24 @@ from baselines.orbslam3 import (  # noqa: E402
     run_sequence,
     run_worker,
 )
-from baselines.orbslam3.runner import longest_segment, segments_of  # noqa: E402
-from baselines.orbslam3.settings import (  # noqa: E402
+from baselines.orbslam3.runner import longest_segment, segments_of
+from baselines.orbslam3.settings import (
     format_settings,
     pyramid_levels,
     settings_entries,
     write_settings,
 )
-from baselines.orbslam3.vocabulary import format_vocabulary, parse_vocabulary  # noqa: E402
-from baselines.orbslam3.worker import SegmentTracker  # noqa: E402
-from endovo.camera import CameraModel  # noqa: E402
-from endovo.data.format import read_sequence, write_sequence  # noqa: E402
-from endovo.data.sequence import ArrayFrames, Sequence  # noqa: E402
-from endovo.geometry import look_at_rotation  # noqa: E402
+from baselines.orbslam3.vocabulary import format_vocabulary, parse_vocabulary
+from baselines.orbslam3.worker import SegmentTracker
+from endovo.camera import CameraModel
+from endovo.data.format import read_sequence, write_sequence
+from endovo.data.sequence import ArrayFrames, Sequence
+from endovo.geometry import look_at_rotation
 
 CONFIG = Path(__file__).resolve().parents[1] / "conf" / "baseline" / "orbslam3.yaml"
-SURFACE_Z = 1.2     # metres: the mean depth of the textured surface z = SURFACE_Z + height(x, y)
-BUMPS = 0.1         # metres: its relief; a flat plane leaves monocular initialisation ambiguous (two homography
-                    # decompositions), and runs then scatter between 2 % and 25 % error
+SURFACE_Z = 1.2  # metres: the mean depth of the textured surface z = SURFACE_Z + height(x, y)
+BUMPS = 0.1  # metres: its relief; a flat plane leaves monocular initialisation ambiguous (two homography
+# decompositions), and runs then scatter between 2 % and 25 % error
 TEXTURE_HALF = 1.5  # metres: the texture spans [-TEXTURE_HALF, TEXTURE_HALF]^2
 VOCAB = VocabularyParams(k=6, levels=3, frame_stride=2, max_descriptors=20000)
 
@@ -78,8 +78,9 @@ def height(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 def surface_sequence(root: Path, name: str, seed: int, frames: int, size: int = 128) -> Path:
     """A camera gliding sideways and forward over a textured, gently bumpy surface, ray-cast through
     CameraModel's (distorted) pixel rays; the ray-surface intersection by fixed-point iteration (slopes < 1)."""
-    camera = CameraModel(size, size, 0.8 * size, 0.8 * size, (size - 1) / 2, (size - 1) / 2,
-                         (-0.1, 0.01, 0.0, 0.0, 0.0), 30.0, "bumps")
+    camera = CameraModel(
+        size, size, 0.8 * size, 0.8 * size, (size - 1) / 2, (size - 1) / 2, (-0.1, 0.01, 0.0, 0.0, 0.0), 30.0, "bumps"
+    )
     tex = texture(seed)
     rays = camera.pixel_rays()
     images, poses, stamps = [], [], []
@@ -124,8 +125,9 @@ def vocabulary(scenes, cache_dir) -> Path:
 
 @pytest.fixture(scope="module")
 def tracked(scenes, vocabulary, tmp_path_factory):
-    return run_sequence(scenes["test"], vocabulary, tmp_path_factory.mktemp("orbslam3_run"), ExtractorParams(),
-                        timeout_s=120)
+    return run_sequence(
+        scenes["test"], vocabulary, tmp_path_factory.mktemp("orbslam3_run"), ExtractorParams(), timeout_s=120
+    )
 
 
 # ----------------------------------------------------------------------------------------------- vocabulary
@@ -185,12 +187,27 @@ def test_settings_carry_the_camera_with_the_types_orbslam3_requires(tmp_path, sc
     fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
     try:
         assert fs.getNode("File.version").string() == "1.0"
-        for key, value in {"Camera1.fx": camera.fx, "Camera1.cy": camera.cy, "Camera1.k1": -0.1, "Camera1.k2": 0.01,
-                           "Camera1.p1": 0.0, "Camera1.p2": 0.0, "Camera1.k3": 0.0, "ORBextractor.scaleFactor": 1.2}.items():
+        for key, value in {
+            "Camera1.fx": camera.fx,
+            "Camera1.cy": camera.cy,
+            "Camera1.k1": -0.1,
+            "Camera1.k2": 0.01,
+            "Camera1.p1": 0.0,
+            "Camera1.p2": 0.0,
+            "Camera1.k3": 0.0,
+            "ORBextractor.scaleFactor": 1.2,
+        }.items():
             assert fs.getNode(key).isReal() and fs.getNode(key).real() == pytest.approx(value), key
-        for key, value in {"Camera.fps": 30, "Camera.width": 128, "Camera.height": 128, "Camera.RGB": 1,
-                           "ORBextractor.nFeatures": 700, "ORBextractor.nLevels": 3,
-                           "ORBextractor.iniThFAST": 10, "ORBextractor.minThFAST": 3}.items():
+        for key, value in {
+            "Camera.fps": 30,
+            "Camera.width": 128,
+            "Camera.height": 128,
+            "Camera.RGB": 1,
+            "ORBextractor.nFeatures": 700,
+            "ORBextractor.nLevels": 3,
+            "ORBextractor.iniThFAST": 10,
+            "ORBextractor.minThFAST": 3,
+        }.items():
             assert fs.getNode(key).isInt() and int(fs.getNode(key).real()) == value, key
     finally:
         fs.release()
@@ -235,8 +252,20 @@ def test_tracks_a_textured_sequence_camera_to_world(tracked, scenes):
 
 
 def test_segments_follow_reinitialisation():
-    states = ["NOT_INITIALIZED", "OK", "OK", "RECENTLY_LOST", "OK", "LOST", "NO_IMAGES_YET", "NOT_INITIALIZED",
-              "OK", "OK", "OK", "OK"]
+    states = [
+        "NOT_INITIALIZED",
+        "OK",
+        "OK",
+        "RECENTLY_LOST",
+        "OK",
+        "LOST",
+        "NO_IMAGES_YET",
+        "NOT_INITIALIZED",
+        "OK",
+        "OK",
+        "OK",
+        "OK",
+    ]
     tracker = SegmentTracker()
     segments = [tracker.update(s) for s in states]
     assert segments == [-1, 0, 0, -1, 0, -1, -1, -1, 1, 1, 1, 1]  # relocalised in map 0; map 1 after LOST

@@ -52,8 +52,13 @@ def test_target_statistics_are_checked_and_floored() -> None:
     assert float(head.scale.min()) > 0  # a constant component keeps a usable scale
 
 
-@pytest.mark.parametrize("factory", [lambda: EndoVO(stem_channels=(8, 16), inception_widths=((8, 8, 8, 4, 4, 4),) * 3, lstm_hidden=16),
-                                     lambda: googlenet_pose(fc_dim=16)])
+@pytest.mark.parametrize(
+    "factory",
+    [
+        lambda: EndoVO(stem_channels=(8, 16), inception_widths=((8, 8, 8, 4, 4, 4),) * 3, lstm_hidden=16),
+        lambda: googlenet_pose(fc_dim=16),
+    ],
+)
 def test_statistics_travel_in_the_state_dict(factory) -> None:
     model = factory()
     model.set_target_statistics(OFFSET, SCALE)

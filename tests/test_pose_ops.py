@@ -8,10 +8,10 @@ import torch
 from endovo.geometry import (
     chain_relative_poses,
     compose_poses,
-    invert_poses as invert_matrices,
     poses_from_translations_quaternions,
     translations_quaternions_from_poses,
 )
+from endovo.geometry import invert_poses as invert_matrices
 from endovo.models.loss import pose_loss, window_loss
 from endovo.models.pose_ops import chain_poses, invert_poses, quaternion_multiply
 
@@ -31,7 +31,9 @@ def test_quaternion_product_is_matrix_product() -> None:
     a, b = random_relatives(rng, 10), random_relatives(rng, 10)
     product = quaternion_multiply(torch.from_numpy(a[:, 3:]), torch.from_numpy(b[:, 3:])).numpy()
     expected = as_matrices(a)[:, :3, :3] @ as_matrices(b)[:, :3, :3]
-    np.testing.assert_allclose(as_matrices(np.concatenate([a[:, :3], product], axis=1))[:, :3, :3], expected, atol=1e-12)
+    np.testing.assert_allclose(
+        as_matrices(np.concatenate([a[:, :3], product], axis=1))[:, :3, :3], expected, atol=1e-12
+    )
 
 
 def test_inverse_and_chain_match_endovo_geometry() -> None:

@@ -20,36 +20,46 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-import mlflow  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-import pytest  # noqa: E402
-from mlflow.tracking import MlflowClient  # noqa: E402
-from scipy.spatial.transform import Rotation  # noqa: E402
+import mlflow
+import numpy as np
+import pandas as pd
+import pytest
+from mlflow.tracking import MlflowClient
+from scipy.spatial.transform import Rotation
 
-from bench.config import compose_config  # noqa: E402
-from bench.paths import PROJECT_ROOT  # noqa: E402
-from endovo.atomic import write_folder_atomically  # noqa: E402
-from bench.report import ReportError, ReportResult, build_report  # noqa: E402
-from bench.report.app import report_options  # noqa: E402
-from bench.report.core import format_value  # noqa: E402
-from bench.report.markdown import summary_markdown  # noqa: E402
-from bench.report.mlflow_io import find_evaluation_runs, load_samples  # noqa: E402
-from bench.report.stats import comparison_lines, paired_wins  # noqa: E402
-from bench.report.tables import read_metrics_csv, select_lengths, summary_table  # noqa: E402
-from bench.tracking import tracked_run  # noqa: E402
-from endovo.evaluate import FRAME_COLUMNS, error_vs_length, evaluate, results_to_frame  # noqa: E402
-from endovo.trajectory import Trajectory  # noqa: E402
+from bench.config import compose_config
+from bench.paths import PROJECT_ROOT
+from bench.report import ReportError, ReportResult, build_report
+from bench.report.app import report_options
+from bench.report.core import format_value
+from bench.report.markdown import summary_markdown
+from bench.report.mlflow_io import find_evaluation_runs, load_samples
+from bench.report.stats import comparison_lines, paired_wins
+from bench.report.tables import read_metrics_csv, select_lengths, summary_table
+from bench.tracking import tracked_run
+from endovo.atomic import write_folder_atomically
+from endovo.evaluate import FRAME_COLUMNS, error_vs_length, evaluate, results_to_frame
+from endovo.trajectory import Trajectory
 
 STUDY = "report-test"
 LENGTHS_MM = (5.0, 10.0, 20.0, 40.0)
-SEQUENCES = (("organ07-naneye-slow", "slow", "naneye"), ("organ07-misumi-scan", "scan", "misumi_v3506"),
-             ("organ08-naneye-sharp", "sharp", "naneye"), ("organ08-potensic-scan", "scan", "potensic_mini"))
+SEQUENCES = (
+    ("organ07-naneye-slow", "slow", "naneye"),
+    ("organ07-misumi-scan", "scan", "misumi_v3506"),
+    ("organ08-naneye-sharp", "sharp", "naneye"),
+    ("organ08-potensic-scan", "scan", "potensic_mini"),
+)
 FRAMES = 60
 FAILED_SEQUENCE = SEQUENCES[3][0]  # ORB-SLAM3 loses it: coverage 0, no trajectory file
 EPOCHS = 6
-FIGURES = ("error_vs_length.png", "error_vs_length_trad.png", "error_vs_length_by_class.png", "trajectories.png",
-           "trajectories_trad.png", "loss_curves.png")
+FIGURES = (
+    "error_vs_length.png",
+    "error_vs_length_trad.png",
+    "error_vs_length_by_class.png",
+    "trajectories.png",
+    "trajectories_trad.png",
+    "loss_curves.png",
+)
 
 
 def ground_truth(trajectory_class: str, seed: int) -> Trajectory:
@@ -105,24 +115,30 @@ def constant_velocity(gt: Trajectory) -> Trajectory:
 
 
 def estimates(method: str, gts: dict[str, Trajectory], seed: int) -> dict[str, Trajectory]:
-    make = {"realEndoVO": lambda g, i: drifting(g, seed + i, 0.0002, 0.003),
-            "simEndoVO": lambda g, i: drifting(g, seed + i, 0.0006, 0.01),
-            "ORB-SLAM3": lambda g, i: slam(g, seed + i),
-            "zero_motion": lambda g, i: zero_motion(g),
-            "constant_velocity": lambda g, i: constant_velocity(g)}.get(method, lambda g, i: drifting(g, seed + i,
-                                                                                             0.0004, 0.005))
+    make = {
+        "realEndoVO": lambda g, i: drifting(g, seed + i, 0.0002, 0.003),
+        "simEndoVO": lambda g, i: drifting(g, seed + i, 0.0006, 0.01),
+        "ORB-SLAM3": lambda g, i: slam(g, seed + i),
+        "zero_motion": lambda g, i: zero_motion(g),
+        "constant_velocity": lambda g, i: constant_velocity(g),
+    }.get(method, lambda g, i: drifting(g, seed + i, 0.0004, 0.005))
     return {name: make(gt, i) for i, (name, gt) in enumerate(sorted(gts.items()))}
 
 
 def failure_rows(method: str, name: str, cls: str, camera: str, alignment: str) -> list[tuple]:
     """What endovo-evaluate writes for a sequence without a usable estimate: coverage 0, ATE missing."""
     keys = (method, name, cls, camera, alignment)
-    return [keys + ("coverage", math.nan, 0.0, "fraction"), keys + ("gt_frames", math.nan, float(FRAMES), "frames"),
-            keys + ("estimated_frames", math.nan, 0.0, "frames"), keys + ("ate_rmse", math.nan, math.nan, "mm")]
+    return [
+        keys + ("coverage", math.nan, 0.0, "fraction"),
+        keys + ("gt_frames", math.nan, float(FRAMES), "frames"),
+        keys + ("estimated_frames", math.nan, 0.0, "frames"),
+        keys + ("ate_rmse", math.nan, math.nan, "mm"),
+    ]
 
 
-def scored_frame(method: str, alignments: list[str], gts: dict[str, Trajectory], ests: dict[str, Trajectory],
-                 failed: tuple[str, ...]) -> pd.DataFrame:
+def scored_frame(
+    method: str, alignments: list[str], gts: dict[str, Trajectory], ests: dict[str, Trajectory], failed: tuple[str, ...]
+) -> pd.DataFrame:
     """metrics.csv of one method: every sequence under every alignment, failures as coverage-0 rows."""
     results, failures = [], []
     for i, (name, cls, camera) in enumerate(SEQUENCES):
@@ -130,18 +146,42 @@ def scored_frame(method: str, alignments: list[str], gts: dict[str, Trajectory],
             if name in failed:
                 failures += failure_rows(method, name, cls, camera, alignment)
                 continue
-            results.append(evaluate(gts[name], ests[name], method=method, lengths_mm=LENGTHS_MM,
-                                    alignment=alignment, sequence=name, trajectory_class=cls, camera=camera,
-                                    seconds_per_frame=0.002 + 0.001 * i))
-    frame = pd.concat([results_to_frame(results), pd.DataFrame(failures, columns=list(FRAME_COLUMNS))],
-                      ignore_index=True)
+            results.append(
+                evaluate(
+                    gts[name],
+                    ests[name],
+                    method=method,
+                    lengths_mm=LENGTHS_MM,
+                    alignment=alignment,
+                    sequence=name,
+                    trajectory_class=cls,
+                    camera=camera,
+                    seconds_per_frame=0.002 + 0.001 * i,
+                )
+            )
+    frame = pd.concat(
+        [results_to_frame(results), pd.DataFrame(failures, columns=list(FRAME_COLUMNS))], ignore_index=True
+    )
     return frame.astype({"length_mm": "float64", "value": "float64"})
 
 
-def log_evaluation(uri: str, study: str, method: str, kind: str, alignment: str, seed: int, *,
-                   training_run_id: str | None = None, fail: bool = False, with_csv: bool = True,
-                   ate_offset_mm: float = 0.0, also_align: tuple[str, ...] = (),
-                   failed: tuple[str, ...] = (), training_seed: int | None = None, jitter_m: float = 0.0) -> str:
+def log_evaluation(
+    uri: str,
+    study: str,
+    method: str,
+    kind: str,
+    alignment: str,
+    seed: int,
+    *,
+    training_run_id: str | None = None,
+    fail: bool = False,
+    with_csv: bool = True,
+    ate_offset_mm: float = 0.0,
+    also_align: tuple[str, ...] = (),
+    failed: tuple[str, ...] = (),
+    training_seed: int | None = None,
+    jitter_m: float = 0.0,
+) -> str:
     """One evaluation run with the layout endovo-evaluate writes (bench/evaluate.py); returns its id. `seed`
     draws the synthetic estimate; `training_seed` makes it the evaluation of one training seed (tag `seed`);
     `jitter_m` adds position noise (a straight baseline then has a Umeyama alignment)."""
@@ -153,9 +193,16 @@ def log_evaluation(uri: str, study: str, method: str, kind: str, alignment: str,
             est.poses_wc[:, :3, 3] += rng.normal(0.0, jitter_m, (len(est), 3))
     frame = scored_frame(method, [alignment, *[a for a in also_align if a != alignment]], gts, ests, failed)
     primary = frame[frame["alignment"] == alignment]
-    tags = {"study": study, "method": method, "kind": kind, "alignment": alignment, "profile": "smoke",
-            "git_commit": "0123456789abcdef0123456789abcdef01234567", "dataset_digest": "d" * 64,
-            "run_type": "evaluation"}
+    tags = {
+        "study": study,
+        "method": method,
+        "kind": kind,
+        "alignment": alignment,
+        "profile": "smoke",
+        "git_commit": "0123456789abcdef0123456789abcdef01234567",
+        "dataset_digest": "d" * 64,
+        "run_type": "evaluation",
+    }
     if training_run_id:
         tags["training_run_id"] = training_run_id
     if training_seed is not None:
@@ -165,10 +212,14 @@ def log_evaluation(uri: str, study: str, method: str, kind: str, alignment: str,
     ate = frame[frame["metric"] == "ate_rmse"].groupby("alignment")["value"].mean()
     try:
         with tracked_run(uri, study, run_name, tags) as active:
-            mlflow.log_metrics({"eval/ate_rmse_mm": scalars["ate_rmse"] + ate_offset_mm,
-                                "eval/coverage": scalars["coverage"],
-                                "eval/time_per_frame_ms": scalars["time_per_frame"] * 1000.0,
-                                **{f"eval/ate_{a}_rmse_mm": v for a, v in ate.items()}})
+            mlflow.log_metrics(
+                {
+                    "eval/ate_rmse_mm": scalars["ate_rmse"] + ate_offset_mm,
+                    "eval/coverage": scalars["coverage"],
+                    "eval/time_per_frame_ms": scalars["time_per_frame"] * 1000.0,
+                    **{f"eval/ate_{a}_rmse_mm": v for a, v in ate.items()},
+                }
+            )
             for row in error_vs_length(primary).itertuples():
                 mlflow.log_metric(f"eval/{row.metric}_{row.unit}", row.value, step=int(row.length_mm))
             with tempfile.TemporaryDirectory() as folder:
@@ -182,8 +233,10 @@ def log_evaluation(uri: str, study: str, method: str, kind: str, alignment: str,
                         ests[name].to_tum(root / "trajectories" / f"{name}.txt")
                     gts[name].to_tum(root / "ground_truth" / f"{name}.txt")
                 mlflow.log_artifacts(folder)
-            mlflow.log_dict({"errors": {name: "tracking lost at initialisation (exit 255)" for name in failed},
-                             "stats": {}}, "sequences.json")
+            mlflow.log_dict(
+                {"errors": {name: "tracking lost at initialisation (exit 255)" for name in failed}, "stats": {}},
+                "sequences.json",
+            )
             if fail:
                 raise RuntimeError("evaluation crashed")
     except RuntimeError:
@@ -198,8 +251,15 @@ def log_training(uri: str, seed: int | None = None) -> str:
     scale = 1.0 + 0.2 * (seed or 0)
     with tracked_run(uri, "real_endovo", "realEndoVO-abc", tags) as active:
         for epoch in range(1, EPOCHS + 1):
-            mlflow.log_metrics({"train/loss": scale * 10.0 / epoch, "val/loss": scale * 12.0 / epoch + 0.5,
-                                "val/loss_t": 9.0 / epoch, "val/loss_q": 0.1 / epoch}, step=epoch)
+            mlflow.log_metrics(
+                {
+                    "train/loss": scale * 10.0 / epoch,
+                    "val/loss": scale * 12.0 / epoch + 0.5,
+                    "val/loss_t": 9.0 / epoch,
+                    "val/loss_q": 0.1 / epoch,
+                },
+                step=epoch,
+            )
     return active.info.run_id
 
 
@@ -219,11 +279,13 @@ def store(tmp_path_factory: pytest.TempPathFactory) -> Store:
     training = log_training(uri)
     superseded = log_evaluation(uri, STUDY, "realEndoVO", "learned", "none", seed=99, training_run_id=training)
     runs = {
-        "realEndoVO": log_evaluation(uri, STUDY, "realEndoVO", "learned", "none", 1, training_run_id=training,
-                                     also_align=("se3", "sim3")),
+        "realEndoVO": log_evaluation(
+            uri, STUDY, "realEndoVO", "learned", "none", 1, training_run_id=training, also_align=("se3", "sim3")
+        ),
         "simEndoVO": log_evaluation(uri, STUDY, "simEndoVO", "learned", "none", 2, training_run_id="f" * 32),
-        "ORB-SLAM3": log_evaluation(uri, STUDY, "ORB-SLAM3", "slam", "sim3", 3, also_align=("se3",),
-                                    failed=(FAILED_SEQUENCE,)),
+        "ORB-SLAM3": log_evaluation(
+            uri, STUDY, "ORB-SLAM3", "slam", "sim3", 3, also_align=("se3",), failed=(FAILED_SEQUENCE,)
+        ),
         "zero_motion": log_evaluation(uri, STUDY, "zero_motion", "trivial", "none", 4),
         "constant_velocity": log_evaluation(uri, STUDY, "constant_velocity", "trivial", "none", 5),
     }
@@ -242,7 +304,7 @@ def table_rows(markdown: str, first_header: str) -> dict[str, list[str]]:
     start = next(i for i, line in enumerate(lines) if line.startswith(f"| {first_header} |"))
     header = [c.strip() for c in lines[start].strip("|").split("|")]
     rows = {}
-    for line in lines[start + 2:]:
+    for line in lines[start + 2 :]:
         if not line.startswith("|"):
             break
         cells = [c.strip() for c in line.strip("|").split("|")]
@@ -296,13 +358,19 @@ def test_extra_alignments_are_a_separate_table_and_never_mixed_in(store: Store, 
     assert rows["realEndoVO"]["ATE RMSE (mm)"] == format_value(logged["eval/ate_none_rmse_mm"])
     lines = text.splitlines()
     start = lines.index("| Method | ATE RMSE, none (mm) | ATE RMSE, se3 (mm) | ATE RMSE, sim3 (mm) |")
-    by_alignment = {line.split("|")[1].strip(): [c.strip() for c in line.strip("|").split("|")]
-                    for line in lines[start + 2:start + 7]}
-    assert by_alignment["realEndoVO"][1:] == [format_value(logged[f"eval/ate_{a}_rmse_mm"])
-                                              for a in ("none", "se3", "sim3")]
+    by_alignment = {
+        line.split("|")[1].strip(): [c.strip() for c in line.strip("|").split("|")]
+        for line in lines[start + 2 : start + 7]
+    }
+    assert by_alignment["realEndoVO"][1:] == [
+        format_value(logged[f"eval/ate_{a}_rmse_mm"]) for a in ("none", "se3", "sim3")
+    ]
     orb = client.get_run(store.runs["ORB-SLAM3"]).data.metrics
-    assert by_alignment["ORB-SLAM3"][1:] == ["–", format_value(orb["eval/ate_se3_rmse_mm"]),
-                                             format_value(orb["eval/ate_sim3_rmse_mm"])]
+    assert by_alignment["ORB-SLAM3"][1:] == [
+        "–",
+        format_value(orb["eval/ate_se3_rmse_mm"]),
+        format_value(orb["eval/ate_sim3_rmse_mm"]),
+    ]
     assert "realEndoVO: logged" not in text and "ORB-SLAM3: logged" not in text
 
 
@@ -326,12 +394,21 @@ def test_metrics_csv_has_the_stable_columns_sorted_rows_of_every_method(store: S
     assert set(frame["seed"]) == {""}, "no run of this study has a training seed"
     assert set(frame["method"]) == set(store.runs)
     assert set(frame["sequence"]) == {name for name, _, _ in SEQUENCES}
-    keys = list(zip(frame["method"], frame["seed"], frame["sequence"], frame["alignment"], frame["metric"],
-                    frame["length_mm"].fillna(-1.0)))
+    keys = list(
+        zip(
+            frame["method"],
+            frame["seed"],
+            frame["sequence"],
+            frame["alignment"],
+            frame["metric"],
+            frame["length_mm"].fillna(-1.0),
+        )
+    )
     assert keys == sorted(keys)
     assert set(frame.loc[frame["method"] == "realEndoVO", "alignment"]) == {"none", "se3", "sim3"}
-    ate = frame[(frame["method"] == "realEndoVO") & (frame["metric"] == "ate_rmse")
-                & (frame["alignment"] == "none")]["value"].mean()
+    ate = frame[(frame["method"] == "realEndoVO") & (frame["metric"] == "ate_rmse") & (frame["alignment"] == "none")][
+        "value"
+    ].mean()
     logged = MlflowClient(store.uri).get_run(store.runs["realEndoVO"]).data.metrics["eval/ate_rmse_mm"]
     assert ate == pytest.approx(logged, rel=1e-12)
 
@@ -353,21 +430,24 @@ def test_the_learned_models_are_compared_with_the_trivial_baselines(report: Repo
     summary = report.summary.set_index("method")
     ours, baseline = summary.loc["realEndoVO"], summary.loc["constant_velocity"]
     t_ours, t_base = ours["rpe_t_rmse_mm@40"], baseline["rpe_t_rmse_mm@40"]
-    sentence = (f"realEndoVO's RPE at 40 mm is {t_ours:.2f} mm / {ours['rpe_r_rmse_deg@40']:.2f} deg vs "
-                f"{t_base:.2f} mm / {baseline['rpe_r_rmse_deg@40']:.2f} deg for constant_velocity")
+    sentence = (
+        f"realEndoVO's RPE at 40 mm is {t_ours:.2f} mm / {ours['rpe_r_rmse_deg@40']:.2f} deg vs "
+        f"{t_base:.2f} mm / {baseline['rpe_r_rmse_deg@40']:.2f} deg for constant_velocity"
+    )
     assert sentence in text
     assert t_ours < t_base, "the synthetic realEndoVO drifts little: its mean is below constant velocity's"
     # lower on each of the 3 sequences that reach 40 mm, but 3 of 3 is p = 0.125 under the sign test: too few
     # test sequences to call it a win, and the report says so rather than counting the lower mean
-    assert ("Translation RPE lower on 3 of the 3 test sequences (one-sided sign test p = 0.12, not significant "
-            "at 0.05); a lower mean alone is not a win.") in text
+    assert (
+        "Translation RPE lower on 3 of the 3 test sequences (one-sided sign test p = 0.12, not significant "
+        "at 0.05); a lower mean alone is not a win."
+    ) in text
     assert "Verdict: realEndoVO does not beat" in text
     section = text.split("## Learned models (and SLAM) against the trivial baselines")[1].split("## Training")[0]
     assert "ORB-SLAM3's RPE at 40 mm" in section and "(Alignment differs: sim3 vs none.)" in section
 
 
-def test_loss_curves_come_from_the_training_run_and_a_missing_one_is_named(store: Store,
-                                                                           report: ReportResult) -> None:
+def test_loss_curves_come_from_the_training_run_and_a_missing_one_is_named(store: Store, report: ReportResult) -> None:
     history = pd.read_csv(report.out_dir / "loss_curves.csv")
     assert set(history["method"]) == {"realEndoVO"}
     assert set(history["training_run_id"]) == {store.training}
@@ -402,16 +482,19 @@ def test_a_rebuild_gives_an_identical_metrics_csv(store: Store, report: ReportRe
     assert again.report_run_id != report.report_run_id
 
 
-def test_lengths_can_be_filtered_and_unknown_ones_are_refused(store: Store, report: ReportResult,
-                                                              tmp_path: Path) -> None:
+def test_lengths_can_be_filtered_and_unknown_ones_are_refused(
+    store: Store, report: ReportResult, tmp_path: Path
+) -> None:
     frame = read_metrics_csv(report.metrics_csv)
     lengths = select_lengths(frame, [10])
     assert lengths == [10.0] and select_lengths(frame, None) == list(LENGTHS_MM)
     summary = summary_table(frame, report.runs, lengths)
     text = "\n".join(summary_markdown(summary, lengths))
     assert "RPE t @10 mm (mm)" in text and "@5 mm" not in text and "@40 mm" not in text
-    assert summary.set_index("method").loc["realEndoVO", "rpe_t_rmse_mm@10"] == \
-        report.summary.set_index("method").loc["realEndoVO", "rpe_t_rmse_mm@10"]
+    assert (
+        summary.set_index("method").loc["realEndoVO", "rpe_t_rmse_mm@10"]
+        == report.summary.set_index("method").loc["realEndoVO", "rpe_t_rmse_mm@10"]
+    )
     with pytest.raises(ReportError, match=r"lengths_mm: \[7.0\] mm were not evaluated"):
         build_report(store.uri, STUDY, tmp_path / "bad", lengths_mm=[7], log_to_mlflow=False)
     assert not (tmp_path / "bad").exists()
@@ -440,9 +523,11 @@ def test_a_missing_trajectory_artifact_is_a_note_not_a_failure(store: Store, tmp
     tracks, notes = load_samples(client, orb, [SEQUENCES[1][0], "organ99-naneye-scan"], tmp_path)
     assert [t.sequence for t in tracks] == [SEQUENCES[1][0]]
     assert len(tracks[0].estimate_mm) == FRAMES - 8, "only the frames SLAM tracked are drawn"
-    assert notes == [f"trajectory of ORB-SLAM3 on organ99-naneye-scan not drawn: evaluation run "
-                     f"{store.runs['ORB-SLAM3']} (method 'ORB-SLAM3') has no trajectories/organ99-naneye-scan.txt, "
-                     "ground_truth/organ99-naneye-scan.txt artifact"]
+    assert notes == [
+        f"trajectory of ORB-SLAM3 on organ99-naneye-scan not drawn: evaluation run "
+        f"{store.runs['ORB-SLAM3']} (method 'ORB-SLAM3') has no trajectories/organ99-naneye-scan.txt, "
+        "ground_truth/organ99-naneye-scan.txt artifact"
+    ]
 
 
 def test_logged_metrics_that_disagree_with_metrics_csv_are_flagged(store: Store, tmp_path: Path) -> None:
@@ -463,14 +548,24 @@ def test_the_config_resolves_out_dir_from_the_project_root() -> None:
     assert resolve_path(cfg.out_dir) == PROJECT_ROOT / "results" / "my-study"
 
 
-def test_endovo_report_exits_2_naming_the_study_and_store(store: Store, tmp_path: Path,
-                                                          monkeypatch: pytest.MonkeyPatch,
-                                                          capsys: pytest.CaptureFixture[str]) -> None:
+def test_endovo_report_exits_2_naming_the_study_and_store(
+    store: Store, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     from bench.report import main
 
-    monkeypatch.setattr(sys, "argv", ["endovo-report", "study=nothing-here", f"tracking.uri={store.uri}",
-                                      f"out_dir={tmp_path / 'out'}", f"hydra.run.dir={tmp_path / 'hydra'}",
-                                      "hydra/job_logging=disabled", "hydra/hydra_logging=disabled"])
+    monkeypatch.setattr(
+        sys,
+        "argv",
+        [
+            "endovo-report",
+            "study=nothing-here",
+            f"tracking.uri={store.uri}",
+            f"out_dir={tmp_path / 'out'}",
+            f"hydra.run.dir={tmp_path / 'hydra'}",
+            "hydra/job_logging=disabled",
+            "hydra/hydra_logging=disabled",
+        ],
+    )
     with pytest.raises(SystemExit) as exited:
         main()
     assert exited.value.code == 2
@@ -482,18 +577,34 @@ def test_endovo_report_exits_2_naming_the_study_and_store(store: Store, tmp_path
 
 def test_a_method_worse_than_a_trivial_baseline_is_said_not_to_beat_it() -> None:
     def row(method: str, kind: str, t: float, r: float) -> dict:
-        return {"method": method, "kind": kind, "alignment": "none", "ate_rmse_mm": 3.0 * t,
-                "rpe_t_rmse_mm@10": t, "rpe_r_rmse_deg@10": r, "rpe_t_rmse_mm@50": 4.0 * t, "rpe_r_rmse_deg@50": r}
+        return {
+            "method": method,
+            "kind": kind,
+            "alignment": "none",
+            "ate_rmse_mm": 3.0 * t,
+            "rpe_t_rmse_mm@10": t,
+            "rpe_r_rmse_deg@10": r,
+            "rpe_t_rmse_mm@50": 4.0 * t,
+            "rpe_r_rmse_deg@50": r,
+        }
 
-    summary = pd.DataFrame([row("GoogLeNet", "learned", 2.0, 0.5), row("zero_motion", "trivial", 3.0, 0.4),
-                            row("constant_velocity", "trivial", 1.5, 0.6)])
+    summary = pd.DataFrame(
+        [
+            row("GoogLeNet", "learned", 2.0, 0.5),
+            row("zero_motion", "trivial", 3.0, 0.4),
+            row("constant_velocity", "trivial", 1.5, 0.6),
+        ]
+    )
     lines = comparison_lines(summary, [10.0, 50.0], 50.0)
-    assert lines[0] == ("GoogLeNet's RPE at 50 mm is 8.00 mm / 0.50 deg vs 12.00 mm / 0.40 deg for zero_motion: "
-                        "it beats it in translation, not in rotation. Translation RPE lower at 2 of the 2 lengths "
-                        "both have; ATE RMSE 6.00 vs 9.00 mm.")
+    assert lines[0] == (
+        "GoogLeNet's RPE at 50 mm is 8.00 mm / 0.50 deg vs 12.00 mm / 0.40 deg for zero_motion: "
+        "it beats it in translation, not in rotation. Translation RPE lower at 2 of the 2 lengths "
+        "both have; ATE RMSE 6.00 vs 9.00 mm."
+    )
     assert "for constant_velocity: it does not beat it in translation (only in rotation)" in lines[1]
-    assert lines[2] == ("Verdict: GoogLeNet does not beat constant_velocity in translation RPE at 50 mm "
-                        "(it does beat zero_motion).")
+    assert lines[2] == (
+        "Verdict: GoogLeNet does not beat constant_velocity in translation RPE at 50 mm (it does beat zero_motion)."
+    )
 
 
 def test_a_failed_build_leaves_the_previous_report_untouched(tmp_path: Path) -> None:
@@ -511,23 +622,45 @@ def test_a_failed_build_leaves_the_previous_report_untouched(tmp_path: Path) -> 
 
 
 def _per_sequence(method: str, values: list[float], length_mm: float = 50.0) -> pd.DataFrame:
-    return pd.DataFrame({"method": method, "sequence": [f"s{i:02d}" for i in range(len(values))],
-                         "metric": "rpe_t_rmse", "length_mm": length_mm, "value": values})
+    return pd.DataFrame(
+        {
+            "method": method,
+            "sequence": [f"s{i:02d}" for i in range(len(values))],
+            "metric": "rpe_t_rmse",
+            "length_mm": length_mm,
+            "value": values,
+        }
+    )
 
 
 def test_a_lower_mean_beats_a_baseline_only_when_most_sequences_agree() -> None:
     def row(method: str, kind: str, t: float) -> dict:
-        return {"method": method, "kind": kind, "alignment": "none", "ate_rmse_mm": 3.0 * t,
-                "rpe_t_rmse_mm@50": t, "rpe_r_rmse_deg@50": 1.0}
+        return {
+            "method": method,
+            "kind": kind,
+            "alignment": "none",
+            "ate_rmse_mm": 3.0 * t,
+            "rpe_t_rmse_mm@50": t,
+            "rpe_r_rmse_deg@50": 1.0,
+        }
 
     baseline = [10.0] * 24
-    consistent = [9.8] * 20 + [10.2] * 4          # lower on 20 of 24 sequences
-    one_lucky = [5.0] + [10.1] * 23               # a lower mean won on one sequence
-    frame = pd.concat([_per_sequence("zero_motion", baseline), _per_sequence("realEndoVO", consistent),
-                       _per_sequence("GoogLeNet", one_lucky)])
-    summary = pd.DataFrame([row("realEndoVO", "learned", float(np.mean(consistent))),
-                            row("GoogLeNet", "learned", float(np.mean(one_lucky))),
-                            row("zero_motion", "trivial", 10.0)])
+    consistent = [9.8] * 20 + [10.2] * 4  # lower on 20 of 24 sequences
+    one_lucky = [5.0] + [10.1] * 23  # a lower mean won on one sequence
+    frame = pd.concat(
+        [
+            _per_sequence("zero_motion", baseline),
+            _per_sequence("realEndoVO", consistent),
+            _per_sequence("GoogLeNet", one_lucky),
+        ]
+    )
+    summary = pd.DataFrame(
+        [
+            row("realEndoVO", "learned", float(np.mean(consistent))),
+            row("GoogLeNet", "learned", float(np.mean(one_lucky))),
+            row("zero_motion", "trivial", 10.0),
+        ]
+    )
     assert float(np.mean(one_lucky)) < 10.0  # both means are lower than the baseline's
     wins = paired_wins(frame, "realEndoVO", "zero_motion", 50.0)
     assert (wins.wins, wins.sequences) == (20, 24) and wins.p_value < 0.001
@@ -543,7 +676,9 @@ def test_the_pure_report_modules_load_without_mlflow_hydra_or_plotting() -> None
     """Tables, statistics, checks and Markdown are plain pandas/scipy: usable (and testable) without a store."""
     import subprocess
 
-    code = ("import sys, bench.report.tables, bench.report.stats, bench.report.checks, bench.report.markdown; "
-            "print(sorted({m.split('.')[0] for m in sys.modules} & {'mlflow', 'hydra', 'matplotlib', 'seaborn'}))")
+    code = (
+        "import sys, bench.report.tables, bench.report.stats, bench.report.checks, bench.report.markdown; "
+        "print(sorted({m.split('.')[0] for m in sys.modules} & {'mlflow', 'hydra', 'matplotlib', 'seaborn'}))"
+    )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=PROJECT_ROOT)
     assert done.stdout.strip() == "[]"

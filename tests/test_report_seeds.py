@@ -13,17 +13,17 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-import pytest  # noqa: E402
-from mlflow.tracking import MlflowClient  # noqa: E402
+import numpy as np
+import pandas as pd
+import pytest
+from mlflow.tracking import MlflowClient
+from test_report import LENGTHS_MM, log_evaluation, log_training, table_rows
 
-from bench.report import ReportResult, build_report  # noqa: E402
-from bench.report.core import MethodRun, latest_runs  # noqa: E402
-from bench.report.figures import _legend_names  # noqa: E402
-from bench.report.stats import comparison_blocks  # noqa: E402
-from bench.report.tables import curve_column, metric_columns, read_metrics_csv  # noqa: E402
-from test_report import LENGTHS_MM, log_evaluation, log_training, table_rows  # noqa: E402
+from bench.report import ReportResult, build_report
+from bench.report.core import MethodRun, latest_runs
+from bench.report.figures import _legend_names
+from bench.report.stats import comparison_blocks
+from bench.report.tables import curve_column, metric_columns, read_metrics_csv
 
 STUDY = "report-seeds"
 ALIGN = ("se3", "sim3")
@@ -33,7 +33,7 @@ ALIGN = ("se3", "sim3")
 class SeedStore:
     uri: str
     root: Path
-    runs: dict[str, str]      # label -> evaluation run id
+    runs: dict[str, str]  # label -> evaluation run id
     superseded: list[str]
     training: dict[int, str]  # seed -> training run id of realEndoVO
 
@@ -47,19 +47,48 @@ def store(tmp_path_factory: pytest.TempPathFactory) -> SeedStore:
         # evaluated before runs had seeds, then per seed: the seeded runs replace it
         log_evaluation(uri, STUDY, "realEndoVO", "learned", "none", 50, training_run_id=training[0], also_align=ALIGN),
         # seed 0 evaluated twice: the newer one counts
-        log_evaluation(uri, STUDY, "realEndoVO", "learned", "none", 51, training_run_id=training[0], also_align=ALIGN,
-                       training_seed=0),
+        log_evaluation(
+            uri,
+            STUDY,
+            "realEndoVO",
+            "learned",
+            "none",
+            51,
+            training_run_id=training[0],
+            also_align=ALIGN,
+            training_seed=0,
+        ),
     ]
     runs = {
-        "realEndoVO (seed 0)": log_evaluation(uri, STUDY, "realEndoVO", "learned", "none", 1, also_align=ALIGN,
-                                              training_run_id=training[0], training_seed=0),
-        "realEndoVO (seed 1)": log_evaluation(uri, STUDY, "realEndoVO", "learned", "none", 11, also_align=ALIGN,
-                                              training_run_id=training[1], training_seed=1),
-        "simEndoVO (seed 0)": log_evaluation(uri, STUDY, "simEndoVO", "learned", "none", 2, also_align=ALIGN,
-                                             training_run_id="f" * 32, training_seed=0),
+        "realEndoVO (seed 0)": log_evaluation(
+            uri,
+            STUDY,
+            "realEndoVO",
+            "learned",
+            "none",
+            1,
+            also_align=ALIGN,
+            training_run_id=training[0],
+            training_seed=0,
+        ),
+        "realEndoVO (seed 1)": log_evaluation(
+            uri,
+            STUDY,
+            "realEndoVO",
+            "learned",
+            "none",
+            11,
+            also_align=ALIGN,
+            training_run_id=training[1],
+            training_seed=1,
+        ),
+        "simEndoVO (seed 0)": log_evaluation(
+            uri, STUDY, "simEndoVO", "learned", "none", 2, also_align=ALIGN, training_run_id="f" * 32, training_seed=0
+        ),
         "zero_motion": log_evaluation(uri, STUDY, "zero_motion", "trivial", "none", 4),  # a point: no Umeyama
-        "constant_velocity": log_evaluation(uri, STUDY, "constant_velocity", "trivial", "none", 5, also_align=ALIGN,
-                                            jitter_m=1e-5),
+        "constant_velocity": log_evaluation(
+            uri, STUDY, "constant_velocity", "trivial", "none", 5, also_align=ALIGN, jitter_m=1e-5
+        ),
     }
     return SeedStore(uri, root, runs, superseded, training)
 
@@ -77,8 +106,14 @@ def test_the_latest_run_of_each_method_and_seed_is_used(store: SeedStore, report
 
 def test_the_table_has_a_mean_row_then_a_row_per_seed(report: ReportResult) -> None:
     rows = table_rows(report.report_md.read_text(), "Method")
-    assert list(rows) == ["realEndoVO (mean ± sd, 2 seeds)", "realEndoVO (seed 0)", "realEndoVO (seed 1)",
-                          "simEndoVO (seed 0)", "zero_motion", "constant_velocity"]
+    assert list(rows) == [
+        "realEndoVO (mean ± sd, 2 seeds)",
+        "realEndoVO (seed 0)",
+        "realEndoVO (seed 1)",
+        "simEndoVO (seed 0)",
+        "zero_motion",
+        "constant_velocity",
+    ]
     assert rows["realEndoVO (mean ± sd, 2 seeds)"]["Sequences"] == "4"
 
 
@@ -108,8 +143,11 @@ def test_mean_and_sd_over_seeds_are_numpys_with_ddof_1(store: SeedStore, report:
     # the ATE table under each alignment has the same mean row
     lines = text.splitlines()
     start = lines.index("| Method | ATE RMSE, none (mm) | ATE RMSE, se3 (mm) | ATE RMSE, sim3 (mm) |")
-    ate_rows = {line.split("|")[1].strip(): [c.strip() for c in line.strip("|").split("|")][1:]
-                for line in lines[start + 2:] if line.startswith("|")}
+    ate_rows = {
+        line.split("|")[1].strip(): [c.strip() for c in line.strip("|").split("|")][1:]
+        for line in lines[start + 2 :]
+        if line.startswith("|")
+    }
     frame = read_metrics_csv(report.metrics_csv)
     ate = frame[(frame["method"] == "realEndoVO") & (frame["metric"] == "ate_rmse")]
     for i, alignment in enumerate(("none", "se3", "sim3")):
@@ -128,9 +166,10 @@ def test_the_comparison_with_the_baselines_is_stated_per_seed(report: ReportResu
     text = report.report_md.read_text()
     section = text.split("## Learned models (and SLAM) against the trivial baselines")[1].split("## Training")[0]
     assert "### realEndoVO (2 seeds)" in section and "### simEndoVO" in section
-    assert ("- Across its 2 training seeds (0, 1): realEndoVO beats every trivial baseline in translation RPE on "
-            "0 of 2 seeds and in ATE without alignment on 0 of 2; its Sim(3) ATE is below constant_velocity's on "
-            ) in section
+    assert (
+        "- Across its 2 training seeds (0, 1): realEndoVO beats every trivial baseline in translation RPE on "
+        "0 of 2 seeds and in ATE without alignment on 0 of 2; its Sim(3) ATE is below constant_velocity's on "
+    ) in section
     frame = read_metrics_csv(report.metrics_csv)
     ate = frame[(frame["metric"] == "ate_rmse")]
     cv_sim3 = ate[(ate["method"] == "constant_velocity") & (ate["alignment"] == "sim3")]["value"].mean()
@@ -142,12 +181,16 @@ def test_the_comparison_with_the_baselines_is_stated_per_seed(report: ReportResu
         assert f"{label}'s RPE at 40 mm is" in section
         assert f"Verdict: {label} does not beat zero_motion, constant_velocity in translation RPE at 40 mm." in section
         # 4 test sequences: even 4 of 4 lower is p = 0.0625, so no win is called
-        assert (f"{label}'s ATE without alignment is {none:.2f} vs {zero:.2f} mm for zero_motion, lower on 4 of the "
-                "4 test sequences (one-sided sign test p = 0.062, not significant at 0.05): it does not beat it in "
-                "unaligned ATE.") in section
+        assert (
+            f"{label}'s ATE without alignment is {none:.2f} vs {zero:.2f} mm for zero_motion, lower on 4 of the "
+            "4 test sequences (one-sided sign test p = 0.062, not significant at 0.05): it does not beat it in "
+            "unaligned ATE."
+        ) in section
         assert f"Verdict: {label} does not beat zero_motion, constant_velocity in ATE without alignment." in section
-        assert (f"Sim(3)-aligned ATE (mean over the test sequences): {label} {sim3:.2f} mm vs {cv_sim3:.2f} mm for "
-                f"constant_velocity: {'below' if sim3 < cv_sim3 else 'not below'} it.") in section
+        assert (
+            f"Sim(3)-aligned ATE (mean over the test sequences): {label} {sim3:.2f} mm vs {cv_sim3:.2f} mm for "
+            f"constant_velocity: {'below' if sim3 < cv_sim3 else 'not below'} it."
+        ) in section
 
 
 def test_the_seeds_section_names_each_seeds_training_run(store: SeedStore, report: ReportResult) -> None:
@@ -162,15 +205,22 @@ def test_the_seeds_section_names_each_seeds_training_run(store: SeedStore, repor
 def test_metrics_csv_has_the_seed_of_every_row(store: SeedStore, report: ReportResult, tmp_path: Path) -> None:
     frame = read_metrics_csv(report.metrics_csv)
     assert list(frame.columns)[:2] == ["method", "seed"]
-    assert set(zip(frame["method"], frame["seed"])) == {("realEndoVO", "0"), ("realEndoVO", "1"), ("simEndoVO", "0"),
-                                                        ("zero_motion", ""), ("constant_velocity", "")}
+    assert set(zip(frame["method"], frame["seed"])) == {
+        ("realEndoVO", "0"),
+        ("realEndoVO", "1"),
+        ("simEndoVO", "0"),
+        ("zero_motion", ""),
+        ("constant_velocity", ""),
+    }
     client = MlflowClient(store.uri)
-    logged = read_metrics_csv(Path(client.download_artifacts(store.runs["realEndoVO (seed 1)"], "metrics.csv",
-                                                             str(tmp_path))))
+    logged = read_metrics_csv(
+        Path(client.download_artifacts(store.runs["realEndoVO (seed 1)"], "metrics.csv", str(tmp_path)))
+    )
     ours = frame[(frame["method"] == "realEndoVO") & (frame["seed"] == "1")].drop(columns="seed")
     key = ["sequence", "alignment", "metric", "length_mm"]
-    pd.testing.assert_frame_equal(ours.sort_values(key).reset_index(drop=True),
-                                  logged.sort_values(key).reset_index(drop=True)[list(ours.columns)])
+    pd.testing.assert_frame_equal(
+        ours.sort_values(key).reset_index(drop=True), logged.sort_values(key).reset_index(drop=True)[list(ours.columns)]
+    )
     history = pd.read_csv(report.out_dir / "loss_curves.csv", dtype={"seed": str})
     assert dict(zip(history["seed"], history["training_run_id"])) == {"0": store.training[0], "1": store.training[1]}
 
@@ -184,8 +234,9 @@ def test_figures_draw_the_mean_over_seeds_and_the_smallest_seeds_trajectories(re
     assert curves["zero_motion"] == "zero_motion (none)"
 
 
-def test_the_report_run_names_every_seeds_source_and_a_rebuild_agrees(store: SeedStore, report: ReportResult,
-                                                                      tmp_path: Path) -> None:
+def test_the_report_run_names_every_seeds_source_and_a_rebuild_agrees(
+    store: SeedStore, report: ReportResult, tmp_path: Path
+) -> None:
     params = MlflowClient(store.uri).get_run(report.report_run_id).data.params
     assert params["source.realEndoVO-seed0"] == store.runs["realEndoVO (seed 0)"]
     assert params["source.realEndoVO-seed1"] == store.runs["realEndoVO (seed 1)"]
@@ -215,25 +266,41 @@ def test_a_methods_newest_run_decides_whether_it_is_reported_per_seed() -> None:
 
 def test_the_across_seeds_line_counts_the_seeds_that_win() -> None:
     sequences = [f"s{i:02d}" for i in range(24)]
-    values = {("zero_motion", ""): [10.0] * 24, ("realEndoVO", "0"): [9.0] * 24,          # lower on every sequence
-              ("realEndoVO", "1"): [5.0] + [10.5] * 23}                                    # a lower mean, one sequence
+    values = {
+        ("zero_motion", ""): [10.0] * 24,
+        ("realEndoVO", "0"): [9.0] * 24,  # lower on every sequence
+        ("realEndoVO", "1"): [5.0] + [10.5] * 23,
+    }  # a lower mean, one sequence
     rows, summary = [], []
     for (method, seed), series in values.items():
         label = f"{method} (seed {seed})" if seed else method
         for metric, length in (("rpe_t_rmse", 50.0), ("rpe_r_rmse", 50.0), ("ate_rmse", math.nan)):
-            rows += [{"method": label, "sequence": s, "alignment": "none", "metric": metric, "length_mm": length,
-                      "value": v} for s, v in zip(sequences, series)]
+            rows += [
+                {"method": label, "sequence": s, "alignment": "none", "metric": metric, "length_mm": length, "value": v}
+                for s, v in zip(sequences, series)
+            ]
         mean = float(np.mean(series))
-        summary.append({"method": label, "kind": "trivial" if method == "zero_motion" else "learned",
-                        "alignment": "none", "ate_rmse_mm": mean, curve_column("rpe_t_rmse", 50.0): mean,
-                        curve_column("rpe_r_rmse", 50.0): mean, "base_method": method, "seed": seed})
+        summary.append(
+            {
+                "method": label,
+                "kind": "trivial" if method == "zero_motion" else "learned",
+                "alignment": "none",
+                "ate_rmse_mm": mean,
+                curve_column("rpe_t_rmse", 50.0): mean,
+                curve_column("rpe_r_rmse", 50.0): mean,
+                "base_method": method,
+                "seed": seed,
+            }
+        )
     frame = pd.DataFrame(rows)
     ate = frame[frame["metric"] == "ate_rmse"].groupby(["method", "alignment"])["value"].mean().unstack("alignment")
     blocks = comparison_blocks(pd.DataFrame(summary), [50.0], 50.0, frame, frame, ate)
     assert [heading for heading, _ in blocks] == ["realEndoVO (2 seeds)"]
     lines = blocks[0][1]
-    assert lines[0] == ("Across its 2 training seeds (0, 1): realEndoVO beats every trivial baseline in translation "
-                        "RPE on 1 of 2 seeds (seed 0) and in ATE without alignment on 1 of 2 (seed 0).")
+    assert lines[0] == (
+        "Across its 2 training seeds (0, 1): realEndoVO beats every trivial baseline in translation "
+        "RPE on 1 of 2 seeds (seed 0) and in ATE without alignment on 1 of 2 (seed 0)."
+    )
     assert "Verdict: realEndoVO (seed 0) beats every trivial baseline in translation RPE at 50 mm." in lines
     assert "Verdict: realEndoVO (seed 0) beats every trivial baseline in ATE without alignment." in lines
     assert "Verdict: realEndoVO (seed 1) does not beat zero_motion in ATE without alignment." in lines

@@ -77,8 +77,10 @@ def reference_tsai_shah(
                 pq = 1.0 + p * p + q * q
                 pqs = 1.0 + ps * ps + qs * qs
                 fz = -1.0 * (image[i][j] - max(0.0, (1 + p * ps + q * qs) / (math.sqrt(pq) * math.sqrt(pqs))))
-                dfz = -1.0 * ((ps + qs) / (math.sqrt(pq) * math.sqrt(pqs))
-                              - (p + q) * (1.0 + p * ps + q * qs) / (math.sqrt(pq * pq * pq) * math.sqrt(pqs)))
+                dfz = -1.0 * (
+                    (ps + qs) / (math.sqrt(pq) * math.sqrt(pqs))
+                    - (p + q) * (1.0 + p * ps + q * qs) / (math.sqrt(pq * pq * pq) * math.sqrt(pqs))
+                )
                 if n == 0 and abs((ps + qs) / math.sqrt(pqs)) < 1 / radius:
                     dfz = -1 / radius
                 y = fz + dfz * zn1[i][j]

@@ -70,12 +70,28 @@ def clean(domain: Domain) -> Domain:
     return dataclasses.replace(domain, noise_shot=0.0, noise_read=0.0, exposure_time_s=0.0, jpeg_quality=None)
 
 
-def make_spec(domain: Domain, organ_seed: int, camera: CameraModel, trajectory: TrajectoryClass, num_frames: int,
-              trajectory_seed: int = 3, noise_seed: int = 7) -> SequenceSpec:
+def make_spec(
+    domain: Domain,
+    organ_seed: int,
+    camera: CameraModel,
+    trajectory: TrajectoryClass,
+    num_frames: int,
+    trajectory_seed: int = 3,
+    noise_seed: int = 7,
+) -> SequenceSpec:
     return SequenceSpec(
-        dataset="test/sim", split="train", domain=domain, organ_index=0, organ_seed=organ_seed,
-        texture_width=TEXTURE_WIDTH, camera_preset=camera.name, camera=camera, trajectory=trajectory,
-        trajectory_seed=trajectory_seed, noise_seed=noise_seed, num_frames=num_frames,
+        dataset="test/sim",
+        split="train",
+        domain=domain,
+        organ_index=0,
+        organ_seed=organ_seed,
+        texture_width=TEXTURE_WIDTH,
+        camera_preset=camera.name,
+        camera=camera,
+        trajectory=trajectory,
+        trajectory_seed=trajectory_seed,
+        noise_seed=noise_seed,
+        num_frames=num_frames,
     )
 
 
@@ -155,8 +171,9 @@ def texture_band(rgb: np.ndarray) -> np.ndarray:
     return cv2.GaussianBlur(grey, (0, 0), 0.7) - cv2.GaussianBlur(grey, (0, 0), 3.0)
 
 
-def photometric_error(camera: CameraModel, rgb_k: np.ndarray, rgb_next: np.ndarray, depth_next: np.ndarray,
-                      rel_pose: np.ndarray) -> float:
+def photometric_error(
+    camera: CameraModel, rgb_k: np.ndarray, rgb_next: np.ndarray, depth_next: np.ndarray, rel_pose: np.ndarray
+) -> float:
     """Mean absolute difference between frame k+1 and frame k warped into it (texture band, grey levels)."""
     pixels, _, valid = warp_coords(camera, depth_next, rel_pose)
     assert valid.mean() > 0.3, "too little overlap to compare"
@@ -251,7 +268,9 @@ def test_depths_agree_under_ground_truth_motion(gt_sequences) -> None:
             "inverse": depth_error_mm(camera, *args, invert_poses(rel)),
             "focal": depth_error_mm(with_scaled_focal(camera, 1.2), *args, rel),
         }.items():
-            assert error > 0.1 and error > 20 * truth, f"{key}: {name} depth warp error {error:.4f} mm vs GT {truth:.4f}"
+            assert error > 0.1 and error > 20 * truth, (
+                f"{key}: {name} depth warp error {error:.4f} mm vs GT {truth:.4f}"
+            )
 
 
 def test_depth_is_the_distance_to_the_wall(gt_sequences) -> None:
@@ -315,7 +334,9 @@ def test_simulate_sequence_is_deterministic(domains, classes, small_camera, ex_v
 
     variants = (spec, dataclasses.replace(spec, noise_seed=8), dataclasses.replace(spec, trajectory_seed=4))
     assert len({s.spec_hash() for s in variants}) == 3
-    assert spec.spec_hash() == make_spec(domains["ex_vivo"], EX_VIVO_SEED, small_camera, classes["sharp"], 6).spec_hash()
+    assert (
+        spec.spec_hash() == make_spec(domains["ex_vivo"], EX_VIVO_SEED, small_camera, classes["sharp"], 6).spec_hash()
+    )
 
 
 ORGAN_MAPS = ("geometry_static", "geometry_cos", "geometry_sin", "appearance", "relief_gradient", "axes_m")
@@ -475,9 +496,14 @@ def smoke_plans(cfg, overrides: dict | None = None) -> list[SequenceSpec]:
             frames_per_pair=int((overrides or {}).get("frames_per_pair", value(cfg, f"{key}.frames_per_pair"))),
             val_fraction=float(value(cfg, f"{key}.val_fraction")),
         )
-        specs += plan_dataset(plan, cameras, classes, seed=int(value(cfg, "seed")),
-                              render_width=value(cfg, "profile.render_width"),
-                              texture_width=int(value(cfg, "profile.texture_width")))
+        specs += plan_dataset(
+            plan,
+            cameras,
+            classes,
+            seed=int(value(cfg, "seed")),
+            render_width=value(cfg, "profile.render_width"),
+            texture_width=int(value(cfg, "profile.texture_width")),
+        )
     return specs
 
 
@@ -523,8 +549,14 @@ def test_plan_splits_frames_over_classes(smoke_cfg, frames_per_pair: int | None)
 def tiny_specs(domains, classes, native_cameras) -> list[SequenceSpec]:
     """Three 4-frame sequences (one per class) of one ex-vivo organ, one camera at 32 px."""
     plan = DatasetPlan(name="tiny/ex_vivo", domain=domains["ex_vivo"], organs={"train": 1}, frames_per_pair=12)
-    specs = plan_dataset(plan, {"naneye": native_cameras["naneye"]}, [classes[c] for c in CLASSES], seed=5,
-                         render_width=32, texture_width=TEXTURE_WIDTH)
+    specs = plan_dataset(
+        plan,
+        {"naneye": native_cameras["naneye"]},
+        [classes[c] for c in CLASSES],
+        seed=5,
+        render_width=32,
+        texture_width=TEXTURE_WIDTH,
+    )
     assert len(specs) == 3 and all(s.num_frames == 4 for s in specs)
     return specs
 

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from conftest import TINY_NETWORK
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 from mlflow.tracking import MlflowClient
@@ -20,8 +21,6 @@ from omegaconf import DictConfig
 
 import bench.paths  # noqa: F401  (registers the project_root resolver)
 from bench import sweep_report
-from conftest import TINY_NETWORK
-
 from bench.mlflow_server import MlflowServer, mlflow_server
 from bench.paths import CONFIG_DIR
 from bench.sweep import MlflowSweepCallback, runs_jobs_in_parallel, single_file_store, summarise
@@ -43,8 +42,12 @@ def server(tmp_path_factory: pytest.TempPathFactory):
 
 def job_overrides(data_root: Path, folder: Path) -> list[str]:
     """Tiny, and nowhere near the project: data, checkpoints and Hydra output in `folder` (tracking: the caller)."""
-    return [*TINY, f"data_root={data_root}", f"checkpoint_root={folder}/ckpt",  # one folder per training key
-            f"hydra.sweep.dir={folder}/multirun"]
+    return [
+        *TINY,
+        f"data_root={data_root}",
+        f"checkpoint_root={folder}/ckpt",  # one folder per training key
+        f"hydra.sweep.dir={folder}/multirun",
+    ]
 
 
 def runs(client: MlflowClient, filter_string: str) -> list:
@@ -60,15 +63,31 @@ def summary_of(client: MlflowClient, parent_id: str, folder: Path) -> dict:
 def beta_sweep(data_root: Path, server: MlflowServer, tmp_path_factory: pytest.TempPathFactory) -> tuple[int, Path]:
     """`make sweep-beta` on the smoke profile, two jobs at once on the joblib launcher: its status and report."""
     folder = tmp_path_factory.mktemp("sweep")
-    status = sweep_report.main([
-        "--profile", "smoke", "--betas", "10,auto", "--jobs", "2", "--tracking-uri", server.url,
-        "--sweep-id", SWEEP_ID, "--out", str(folder / "results"), "--work-dir", str(folder / "work"),
-        *job_overrides(data_root, folder),
-    ])
+    status = sweep_report.main(
+        [
+            "--profile",
+            "smoke",
+            "--betas",
+            "10,auto",
+            "--jobs",
+            "2",
+            "--tracking-uri",
+            server.url,
+            "--sweep-id",
+            SWEEP_ID,
+            "--out",
+            str(folder / "results"),
+            "--work-dir",
+            str(folder / "work"),
+            *job_overrides(data_root, folder),
+        ]
+    )
     return status, folder / "results"
 
 
-def test_a_two_job_joblib_sweep_has_one_parent_and_a_child_per_job(beta_sweep, server: MlflowServer, tmp_path: Path) -> None:
+def test_a_two_job_joblib_sweep_has_one_parent_and_a_child_per_job(
+    beta_sweep, server: MlflowServer, tmp_path: Path
+) -> None:
     client = MlflowClient(server.url)
     parents = runs(client, f"tags.sweep_id = '{SWEEP_ID}' and tags.run_type = 'sweep'")
     assert len(parents) == 1
@@ -85,7 +104,9 @@ def test_a_two_job_joblib_sweep_has_one_parent_and_a_child_per_job(beta_sweep, s
     assert {c.data.tags["job_status"] for c in children} == {"COMPLETED"}
     assert len({c.data.params["resolved.checkpoint_dir"] for c in children}) == 2  # no job overwrote another's
     assert sorted(o for c in children for o in c.data.tags["overrides"].split() if o.startswith("loss.beta=")) == [
-        "loss.beta=10", "loss.beta=auto"]
+        "loss.beta=10",
+        "loss.beta=auto",
+    ]
     summary = summary_of(client, parent.info.run_id, tmp_path)
     assert summary["status"] == "FINISHED" and summary["jobs_total"] == 2 and summary["failed"] == []
 
@@ -114,18 +135,35 @@ def test_the_beta_report_lists_every_beta_with_its_rmse(beta_sweep, server: Mlfl
 def test_the_beta_report_is_rebuilt_from_mlflow_alone(beta_sweep, server: MlflowServer, tmp_path: Path) -> None:
     _, out = beta_sweep
     again = tmp_path / "again"
-    assert sweep_report.main(["--report-only", "--sweep-id", SWEEP_ID, "--tracking-uri", server.url, "--out", str(again)]) == 0
+    assert (
+        sweep_report.main(["--report-only", "--sweep-id", SWEEP_ID, "--tracking-uri", server.url, "--out", str(again)])
+        == 0
+    )
     pd.testing.assert_frame_equal(pd.read_csv(again / "rmse_vs_beta.csv"), pd.read_csv(out / "rmse_vs_beta.csv"))
 
 
-def test_a_failing_job_keeps_the_others_and_fails_the_parent(data_root: Path, server: MlflowServer, tmp_path: Path) -> None:
+def test_a_failing_job_keeps_the_others_and_fails_the_parent(
+    data_root: Path, server: MlflowServer, tmp_path: Path
+) -> None:
     """Four joblib jobs: one trains; one crashes inside its run (no such device); two are refused before their run
     starts (beta -1). The one that trains keeps its run; the parent is FAILED; the summary names the failures."""
     done = subprocess.run(
-        [str(TRAIN), "-m", "hydra/launcher=parallel", "experiment=real_endovo", "profile=smoke",
-         f"tracking.uri={server.url}", *job_overrides(data_root, tmp_path), "loss.beta=1,-1", "trainer.device=cpu,cuda:99"],
+        [
+            str(TRAIN),
+            "-m",
+            "hydra/launcher=parallel",
+            "experiment=real_endovo",
+            "profile=smoke",
+            f"tracking.uri={server.url}",
+            *job_overrides(data_root, tmp_path),
+            "loss.beta=1,-1",
+            "trainer.device=cpu,cuda:99",
+        ],
         env={**os.environ, "ENDOVO_SWEEP_ID": "test-failing-sweep"},
-        capture_output=True, text=True, timeout=300, check=False,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
     )
     assert done.returncode != 0, done.stderr[-3000:]
     client = MlflowClient(server.url)
@@ -143,16 +181,22 @@ def test_a_failing_job_keeps_the_others_and_fails_the_parent(data_root: Path, se
     summary = json.loads((tmp_path / "multirun" / "sweep_summary.json").read_text())
     assert summary == summary_of(client, parent.info.run_id, tmp_path / "artifact")
     failed = {job["label"]: job["error"] for job in summary["failed"]}
-    assert set(failed) == {"loss.beta=1 trainer.device=cuda\\:99", "loss.beta=-1 trainer.device=cpu",
-                           "loss.beta=-1 trainer.device=cuda\\:99"}
+    assert set(failed) == {
+        "loss.beta=1 trainer.device=cuda\\:99",
+        "loss.beta=-1 trainer.device=cpu",
+        "loss.beta=-1 trainer.device=cuda\\:99",
+    }
     assert "beta must be positive" in failed["loss.beta=-1 trainer.device=cpu"]
     assert "job 2 (loss.beta=-1 trainer.device=cpu): FAILED" in done.stderr
 
 
 def hydra_config(*overrides: str) -> DictConfig:
     with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
-        return compose(config_name="train", overrides=["experiment=real_endovo", "profile=smoke", *overrides],
-                       return_hydra_config=True)
+        return compose(
+            config_name="train",
+            overrides=["experiment=real_endovo", "profile=smoke", *overrides],
+            return_hydra_config=True,
+        )
 
 
 def test_parallel_jobs_refuse_a_sqlite_store(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -171,7 +215,11 @@ def test_which_launchers_run_jobs_in_parallel() -> None:
     assert runs_jobs_in_parallel(hydra_config("hydra/launcher=parallel"))
     assert not runs_jobs_in_parallel(hydra_config("hydra/launcher=parallel", "hydra.launcher.n_jobs=1"))
     assert runs_jobs_in_parallel(hydra_config("hydra/launcher=slurm"))
-    assert single_file_store("sqlite:///x.db") and single_file_store("/tmp/mlruns") and not single_file_store("http://h:5000")
+    assert (
+        single_file_store("sqlite:///x.db")
+        and single_file_store("/tmp/mlruns")
+        and not single_file_store("http://h:5000")
+    )
 
 
 def test_a_sweep_without_its_end_is_failed_even_when_no_child_failed() -> None:
@@ -196,10 +244,21 @@ def test_the_optuna_config_composes_a_seeded_tpe_search_over_beta() -> None:
 @pytest.mark.slow  # two more trainings in a process of their own: make test-full
 def test_an_optuna_search_runs_two_trials_as_children(data_root: Path, server: MlflowServer, tmp_path: Path) -> None:
     done = subprocess.run(
-        [str(TRAIN), "-m", "hydra/sweeper=optuna_beta", "hydra.sweeper.n_trials=2", "experiment=real_endovo",
-         "profile=smoke", f"tracking.uri={server.url}", *job_overrides(data_root, tmp_path)],
+        [
+            str(TRAIN),
+            "-m",
+            "hydra/sweeper=optuna_beta",
+            "hydra.sweeper.n_trials=2",
+            "experiment=real_endovo",
+            "profile=smoke",
+            f"tracking.uri={server.url}",
+            *job_overrides(data_root, tmp_path),
+        ],
         env={**os.environ, "ENDOVO_SWEEP_ID": "test-optuna"},
-        capture_output=True, text=True, timeout=300, check=False,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
     )
     assert done.returncode == 0, done.stderr[-3000:]
     client = MlflowClient(server.url)

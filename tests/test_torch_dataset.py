@@ -118,7 +118,9 @@ def test_targets_chain_back_to_the_absolute_poses(written) -> None:
     # the float32 targets of one window spanning a whole sequence chain back just as well
     item = SequenceWindows(paths[:1], window=LENGTHS[0])[0]
     rel = item["relative_pose"].double().numpy()
-    chained = chain_relative_poses(item["poses_wc"][0].numpy(), poses_from_translations_quaternions(rel[:, :3], rel[:, 3:]))
+    chained = chain_relative_poses(
+        item["poses_wc"][0].numpy(), poses_from_translations_quaternions(rel[:, :3], rel[:, 3:])
+    )
     np.testing.assert_allclose(chained, originals[0].poses_wc, atol=1e-6)
 
 

@@ -60,7 +60,11 @@ def folders(tmp_path: Path) -> dict[str, list[Path]]:
     out: dict[str, list[Path]] = {"train": [], "val": []}
     for split, seeds, brightness in (("train", (1, 2, 3), 0), ("val", (7,), 55)):
         for seed in seeds:
-            out[split].append(write_sequence(moving_sequence(f"{split}{seed}", seed, brightness=brightness), tmp_path / split / f"s{seed}"))
+            out[split].append(
+                write_sequence(
+                    moving_sequence(f"{split}{seed}", seed, brightness=brightness), tmp_path / split / f"s{seed}"
+                )
+            )
     return out
 
 
@@ -99,7 +103,9 @@ def test_rgbd_cache_runs_sfs_once_per_frame(folders: dict[str, list[Path]], tmp_
 
 
 def tiny_config(tmp_path: Path, **overrides) -> TrainConfig:
-    base = TrainConfig(epochs=3, batch_size=2, checkpoint_dir=tmp_path / "ckpt", beta=1.0, patience=10, seed=3, progress=False)
+    base = TrainConfig(
+        epochs=3, batch_size=2, checkpoint_dir=tmp_path / "ckpt", beta=1.0, patience=10, seed=3, progress=False
+    )
     return replace(base, **overrides)
 
 
@@ -169,7 +175,9 @@ def test_training_sets_the_statistics_and_a_plain_run_keeps_the_identity(folders
     saved = load_checkpoint(result.best_checkpoint)["model"]
     torch.testing.assert_close(saved["regressor.offset"], offset)
     torch.testing.assert_close(saved["regressor.scale"], scale.clamp_min(1e-6))
-    plain, _ = run_training(folders, tmp_path / "plain", replace(tiny_config(tmp_path / "plain", epochs=1), standardize_targets=False))
+    plain, _ = run_training(
+        folders, tmp_path / "plain", replace(tiny_config(tmp_path / "plain", epochs=1), standardize_targets=False)
+    )
     torch.testing.assert_close(plain.regressor.scale.cpu(), torch.ones(7))
 
 

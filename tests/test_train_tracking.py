@@ -11,9 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from mlflow.tracking import MlflowClient
-
 from conftest import TINY_NETWORK
+from mlflow.tracking import MlflowClient
 
 from bench.config import ConfigError, compose_config
 from bench.data_location import split_folders
@@ -52,7 +51,14 @@ def test_a_training_run_lands_in_mlflow_with_the_expected_keys(data_root: Path, 
     client, found = latest_run(tmp_path, "real_endovo")
     assert found.info.run_id == summary["run_id"] and found.info.status == "FINISHED"
     params, tags = found.data.params, found.data.tags
-    for key in ("model.lstm_hidden", "loss.beta", "profile.name", "profile.train.image_size", "train_data.train", "seed"):
+    for key in (
+        "model.lstm_hidden",
+        "loss.beta",
+        "profile.name",
+        "profile.train.image_size",
+        "train_data.train",
+        "seed",
+    ):
         assert key in params, key
     assert params["model.lstm_hidden"] == "32" and params["profile.name"] == "smoke"
     for key in ("method", "profile", "git_commit", "git_dirty", "dataset_digest", "version.torch", "version.mlflow"):
@@ -71,7 +77,9 @@ def test_a_training_run_lands_in_mlflow_with_the_expected_keys(data_root: Path, 
     local = Path(client.download_artifacts(found.info.run_id, "preprocess_mean.json", str(tmp_path)))
     logged = np.array(json.loads(local.read_text())["mean_rgbd"])
     train_dirs = split_folders(cfg, data_root, "train_data.train")
-    pre = PreprocessConfig(image_size=tuple(cfg.profile.train.image_size), sfs_iterations=cfg.profile.train.sfs_iterations)
+    pre = PreprocessConfig(
+        image_size=tuple(cfg.profile.train.image_size), sfs_iterations=cfg.profile.train.sfs_iterations
+    )
     expected = training_mean([RGBDWindows(train_dirs, pre, 3, 2, data_root / ".cache", progress=False)])
     np.testing.assert_allclose(logged, expected, rtol=1e-5)
 
@@ -128,7 +136,16 @@ def test_an_interrupted_run_ends_killed_and_resumes(data_root: Path, tmp_path: P
     done = len(client.get_metric_history(found.info.run_id, "train/loss"))
     assert 1 <= done < 40
     # resume finishes the same run from the last checkpoint
-    cfg = compose_config("train", overrides(data_root, tmp_path, "profile.train.epochs=" + str(done + 1), "profile.train.windows_per_epoch=8", "resume=true"))
+    cfg = compose_config(
+        "train",
+        overrides(
+            data_root,
+            tmp_path,
+            "profile.train.epochs=" + str(done + 1),
+            "profile.train.windows_per_epoch=8",
+            "resume=true",
+        ),
+    )
     summary = run(cfg)
     assert summary["run_id"] == found.info.run_id
     steps = [m.step for m in client.get_metric_history(found.info.run_id, "train/loss")]

@@ -50,8 +50,10 @@ def load_trajectory(format_name: str, path: str | Path, **options: Any) -> Traje
     accepted = [p.name for p in parameters]
     unknown = sorted(set(options) - set(accepted))
     if unknown:
-        raise ValueError(f"format {format_name!r} does not accept option(s) {', '.join(unknown)} "
-                         f"(accepted: {', '.join(accepted) or 'none'})")
+        raise ValueError(
+            f"format {format_name!r} does not accept option(s) {', '.join(unknown)} "
+            f"(accepted: {', '.join(accepted) or 'none'})"
+        )
     missing = [p.name for p in parameters if p.default is inspect.Parameter.empty and options.get(p.name) is None]
     if missing:
         raise ValueError(f"format {format_name!r} needs option(s) {', '.join(missing)}")

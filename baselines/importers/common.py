@@ -97,7 +97,10 @@ def build_trajectory(
     keep = np.concatenate([[True], np.diff(timestamps) > 0])
     if not keep.all():
         dropped = [int(x) for x in locations[~keep]]
-        warnings.warn(f"{path}: dropped {len(dropped)} pose(s) with a repeated timestamp ({kind}s {dropped[:5]})")
+        # stacklevel=2: the warning points at the importer that read the file
+        warnings.warn(
+            f"{path}: dropped {len(dropped)} pose(s) with a repeated timestamp ({kind}s {dropped[:5]})", stacklevel=2
+        )
     poses = poses_from_translations_quaternions(translations[keep], quaternions_xyzw[keep] / norms[keep, None])
     info = {"source": str(path), **info, "source_lines": locations[keep].copy(), "location_kind": kind}
     if normalise:

@@ -47,8 +47,12 @@ def read_dso(path: str | Path, frame_times: str | Path | None = None) -> Traject
         not_pseudo = (np.abs(ids - index) > PSEUDO_TOLERANCE) | (index < 0)
         if not_pseudo.any():
             k = int(np.argmax(not_pseudo))
-            raise fail(path, f"timestamp {float(timestamps[k])!r} is not a DSO pseudo-time id * 0.1 "
-                             "(DSO already had real times: drop frame_times)", int(lines[k]))
+            raise fail(
+                path,
+                f"timestamp {float(timestamps[k])!r} is not a DSO pseudo-time id * 0.1 "
+                "(DSO already had real times: drop frame_times)",
+                int(lines[k]),
+            )
         beyond = index >= len(times)
         if beyond.any():
             k = int(np.argmax(beyond))

@@ -47,8 +47,10 @@ def read_orbslam3_euroc(
 ) -> Trajectory:
     """An ORB-SLAM3 EuRoC trajectory (nanosecond stamps) as a camera-to-world Trajectory in seconds."""
     if legacy_keyframe_rotation and body_to_camera is not None:
-        raise ValueError("options legacy_keyframe_rotation and body_to_camera exclude each other: the legacy "
-                         "rotation bug was in non-inertial keyframe files, which hold camera poses")
+        raise ValueError(
+            "options legacy_keyframe_rotation and body_to_camera exclude each other: the legacy "
+            "rotation bug was in non-inertial keyframe files, which hold camera poses"
+        )
     t_bc = None if body_to_camera is None else rigid_transform(body_to_camera, "body_to_camera")
     path, lines, rows = read_table(path, 8)
     if not looks_like_nanoseconds(rows[:, 0]):

@@ -40,8 +40,11 @@ def read_kitti(path: str | Path, times_file: str | Path) -> Trajectory:
     bad = (error > ROTATION_TOLERANCE) | (np.linalg.det(rotations) <= 0)
     if bad.any():
         i = int(np.argmax(bad))
-        raise DatasetError(path, f"not a rotation (max |R^T R - I| = {error[i]:.2e}, det = "
-                                 f"{np.linalg.det(rotations[i]):.4f})", int(lines[i]))
+        raise DatasetError(
+            path,
+            f"not a rotation (max |R^T R - I| = {error[i]:.2e}, det = {np.linalg.det(rotations[i]):.4f})",
+            int(lines[i]),
+        )
     info = {
         "format": "kitti",
         "times_file": str(times_path),

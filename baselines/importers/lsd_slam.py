@@ -86,19 +86,23 @@ def read_lsd_slam_bag(
     numbers = np.arange(1, len(data) + 1)
     if stamps == "header":
         reject_unset_stamps(path, numbers, data[:, 0], "message")
-    info = {"format": "lsd_slam_bag", "system": "LSD-SLAM", "convention": CONVENTION, "topic": topic,
-            "stamps": stamps}
-    return build_trajectory(path, numbers, data[:, 0], data[:, 1:4], data[:, 4:8], info, kind="message",
-                            normalise=scaled_quaternions)
+    info = {"format": "lsd_slam_bag", "system": "LSD-SLAM", "convention": CONVENTION, "topic": topic, "stamps": stamps}
+    return build_trajectory(
+        path, numbers, data[:, 0], data[:, 1:4], data[:, 4:8], info, kind="message", normalise=scaled_quaternions
+    )
 
 
 def reject_unset_stamps(path: Path, locations: np.ndarray, stamps: np.ndarray, kind: str) -> None:
     """Several poses at time 0 mean unset headers; a single one may be a sequence that starts at 0."""
     zeros = np.nonzero(stamps == 0.0)[0]
     if len(zeros) > 1:
-        raise fail(path, f"{len(zeros)} poses have timestamp 0 (an LSD-SLAM version that leaves the header "
-                         "unset?); import the bag with stamps=record to take its record times",
-                   int(locations[zeros[1]]), kind)
+        raise fail(
+            path,
+            f"{len(zeros)} poses have timestamp 0 (an LSD-SLAM version that leaves the header "
+            "unset?); import the bag with stamps=record to take its record times",
+            int(locations[zeros[1]]),
+            kind,
+        )
 
 
 def read_lsd_slam_tum(path: str | Path) -> Trajectory:

@@ -19,6 +19,16 @@ from baselines.orbslam3.vocabulary import (
 )
 
 __all__ = [
-    "ConfigValueError", "ExtractorParams", "OrbSlam3Baseline", "SequenceResult", "SettingsError", "VocabularyError",
-    "VocabularyParams", "check_vocabulary", "ensure_vocabulary", "run_sequence", "run_worker", "write_settings",
+    "ConfigValueError",
+    "ExtractorParams",
+    "OrbSlam3Baseline",
+    "SequenceResult",
+    "SettingsError",
+    "VocabularyError",
+    "VocabularyParams",
+    "check_vocabulary",
+    "ensure_vocabulary",
+    "run_sequence",
+    "run_worker",
+    "write_settings",
 ]

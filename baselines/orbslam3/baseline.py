@@ -8,9 +8,10 @@ sequence's run is that sequence's error result (runner.py).
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 from baselines.orbslam3.runner import SequenceResult, run_sequence
 from baselines.orbslam3.settings import ExtractorParams, SettingsError
@@ -51,7 +52,7 @@ class OrbSlam3Baseline:
     name: str = "orbslam3"
 
     @classmethod
-    def from_config(cls, cfg: Mapping[str, Any]) -> "OrbSlam3Baseline":
+    def from_config(cls, cfg: Mapping[str, Any]) -> OrbSlam3Baseline:
         """Build from the `baseline` config node (a plain mapping), naming any key at fault."""
         unknown = sorted(set(cfg) - CONFIG_KEYS)
         if unknown:

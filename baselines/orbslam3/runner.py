@@ -86,7 +86,7 @@ def _log_tail(path: Path, lines: int = 4) -> str:
         text = path.read_text(errors="replace").splitlines()
     except OSError:
         return ""
-    own = [line[len("error: "):].strip() for line in text if line.startswith("error: ")]
+    own = [line[len("error: ") :].strip() for line in text if line.startswith("error: ")]
     if own:  # the worker's own one-line diagnosis
         return own[-1]
     noise = ("optional parameter does not exist", "[worker]")
@@ -101,10 +101,17 @@ def describe_exit(returncode: int) -> str:
             name = signal.Signals(-returncode).name
         except ValueError:
             name = f"signal {-returncode}"
-        hint = " (ORB-SLAM3 crashed; a corrupt vocabulary or settings file does this)" if name in ("SIGSEGV", "SIGABRT", "SIGBUS") else ""
+        hint = (
+            " (ORB-SLAM3 crashed; a corrupt vocabulary or settings file does this)"
+            if name in ("SIGSEGV", "SIGABRT", "SIGBUS")
+            else ""
+        )
         return f"ORB-SLAM3 was killed by {name}{hint}"
     if returncode == 255:
-        return "ORB-SLAM3 exited with status 255 (it calls exit(-1) on a bad vocabulary or a missing or invalid settings key)"
+        return (
+            "ORB-SLAM3 exited with status 255 (it calls exit(-1) on a bad vocabulary or a missing or invalid "
+            "settings key)"
+        )
     if returncode == EXIT_BAD_INPUT:
         return "the worker could not read its input"
     if returncode == EXIT_SLAM_ERROR:
@@ -118,7 +125,9 @@ def segments_of(per_frame_segment: list[int]) -> list[dict[str, int]]:
     out = []
     for sid in sorted(set(seg[seg >= 0].tolist())):
         frames = np.nonzero(seg == sid)[0]
-        out.append({"id": sid, "first_frame": int(frames[0]), "last_frame": int(frames[-1]), "posed_frames": len(frames)})
+        out.append(
+            {"id": sid, "first_frame": int(frames[0]), "last_frame": int(frames[-1]), "posed_frames": len(frames)}
+        )
     return out
 
 
@@ -135,25 +144,34 @@ def load_result(out_dir: Path) -> SequenceResult:
     segments = segments_of(per_frame["segment"])
     kept = longest_segment(segments)
     frames = stats["frames"]
-    info = {"method": "orbslam3", "sequence": stats["sequence"], "map_segment": kept, "source": str(out_dir / TRAJECTORY_FILE)}
+    info = {
+        "method": "orbslam3",
+        "sequence": stats["sequence"],
+        "map_segment": kept,
+        "source": str(out_dir / TRAJECTORY_FILE),
+    }
     if kept is None:
         trajectory = _empty_trajectory(info)
     else:
         everything = Trajectory.from_tum(out_dir / TRAJECTORY_FILE)
         posed_segments = np.asarray([s for s in per_frame["segment"] if s >= 0])
         if len(posed_segments) != len(everything):
-            raise ValueError(f"{out_dir / TRAJECTORY_FILE}: {len(everything)} poses but stats.json records {len(posed_segments)}")
+            raise ValueError(
+                f"{out_dir / TRAJECTORY_FILE}: {len(everything)} poses but stats.json records {len(posed_segments)}"
+            )
         keep = posed_segments == kept
         trajectory = Trajectory(everything.timestamps[keep], everything.poses_wc[keep], info)
     summary = {key: value for key, value in stats.items() if key != "per_frame"}
-    summary.update({
-        "segments": segments,
-        "kept_segment": kept,
-        "coverage": len(trajectory) / frames if frames else 0.0,
-        "tracked_fraction": stats["posed_frames"] / frames if frames else 0.0,
-        "seconds_per_frame": stats["time_per_frame_mean_s"],  # the name endovo-evaluate reports for every method
-        "per_frame": per_frame,
-    })
+    summary.update(
+        {
+            "segments": segments,
+            "kept_segment": kept,
+            "coverage": len(trajectory) / frames if frames else 0.0,
+            "tracked_fraction": stats["posed_frames"] / frames if frames else 0.0,
+            "seconds_per_frame": stats["time_per_frame_mean_s"],  # the name endovo-evaluate reports for every method
+            "per_frame": per_frame,
+        }
+    )
     return SequenceResult(stats["sequence"], trajectory, summary)
 
 
@@ -181,12 +199,16 @@ def run_worker(
     command = [sys.executable, "-m", WORKER_MODULE, str(sequence_dir), str(vocabulary), str(settings), str(out_dir)]
     if max_frames is not None:
         command += ["--max-frames", str(int(max_frames))]
-    env = {**os.environ, PARENT_PID_ENV: str(os.getpid()),
-           "PYTHONPATH": os.pathsep.join(filter(None, [str(PROJECT_ROOT), os.environ.get("PYTHONPATH")]))}
+    env = {
+        **os.environ,
+        PARENT_PID_ENV: str(os.getpid()),
+        "PYTHONPATH": os.pathsep.join(filter(None, [str(PROJECT_ROOT), os.environ.get("PYTHONPATH")])),
+    }
     started = time.perf_counter()
     with open(out_dir / STDOUT_LOG, "wb") as stdout, open(out_dir / STDERR_LOG, "wb") as stderr:
-        process = subprocess.Popen(command, stdout=stdout, stderr=stderr, stdin=subprocess.DEVNULL, env=env,
-                                   start_new_session=True)  # its own group: a timeout kills ORB-SLAM3's threads too
+        process = subprocess.Popen(
+            command, stdout=stdout, stderr=stderr, stdin=subprocess.DEVNULL, env=env, start_new_session=True
+        )  # its own group: a timeout kills ORB-SLAM3's threads too
         try:
             returncode = process.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
@@ -208,7 +230,9 @@ def run_worker(
             result.stats["after_results"] = "timed out in shutdown" if returncode is None else describe_exit(returncode)
         return result
     if returncode is None:
-        return failure(sequence_dir, f"ORB-SLAM3 did not finish within the {timeout_s:g} s timeout and was killed", extra)
+        return failure(
+            sequence_dir, f"ORB-SLAM3 did not finish within the {timeout_s:g} s timeout and was killed", extra
+        )
     tail = _log_tail(out_dir / STDERR_LOG)
     return failure(sequence_dir, describe_exit(returncode) + (f": {tail}" if tail else ""), extra)
 
@@ -229,8 +253,12 @@ def run_sequence(
         check_vocabulary(vocabulary)
         if settings is None:
             camera = read_camera_yaml(sequence_dir / "camera.yaml")
-            settings = write_settings(out_dir / SETTINGS_FILE, camera, extractor or ExtractorParams(),
-                                      source=str(sequence_dir / "camera.yaml"))
+            settings = write_settings(
+                out_dir / SETTINGS_FILE,
+                camera,
+                extractor or ExtractorParams(),
+                source=str(sequence_dir / "camera.yaml"),
+            )
         elif not Path(settings).is_file():
             raise SettingsError(f"{settings}: settings file not found")
     except (VocabularyError, SettingsError, DatasetError, OSError) as exc:

@@ -24,8 +24,8 @@ from pathlib import Path
 from endovo.atomic import write_text_atomically
 from endovo.camera import CameraModel
 
-ORB_BORDER = 16    # ORBextractor: keypoints are searched EDGE_THRESHOLD - 3 = 16 pixels inside each level's edge
-ORB_CELL = 35      # ORBextractor's FAST cell size; a level narrower than border + one cell yields nothing
+ORB_BORDER = 16  # ORBextractor: keypoints are searched EDGE_THRESHOLD - 3 = 16 pixels inside each level's edge
+ORB_CELL = 35  # ORBextractor's FAST cell size; a level narrower than border + one cell yields nothing
 MIN_LEVEL_SIZE = 2 * ORB_BORDER + ORB_CELL
 
 
@@ -92,29 +92,43 @@ def settings_entries(camera: CameraModel, extractor: ExtractorParams) -> dict[st
     entries = {
         "File.version": '"1.0"',
         "Camera.type": '"PinHole"',
-        "Camera1.fx": _real(camera.fx), "Camera1.fy": _real(camera.fy),
-        "Camera1.cx": _real(camera.cx), "Camera1.cy": _real(camera.cy),
-        "Camera1.k1": _real(k1), "Camera1.k2": _real(k2), "Camera1.p1": _real(p1), "Camera1.p2": _real(p2),
+        "Camera1.fx": _real(camera.fx),
+        "Camera1.fy": _real(camera.fy),
+        "Camera1.cx": _real(camera.cx),
+        "Camera1.cy": _real(camera.cy),
+        "Camera1.k1": _real(k1),
+        "Camera1.k2": _real(k2),
+        "Camera1.p1": _real(p1),
+        "Camera1.p2": _real(p2),
         "Camera1.k3": _real(k3),
-        "Camera.width": str(int(camera.width)), "Camera.height": str(int(camera.height)),
+        "Camera.width": str(int(camera.width)),
+        "Camera.height": str(int(camera.height)),
     }
     if extractor.upscale != 1.0:
         entries["Camera.newWidth"] = str(int(round(camera.width * extractor.upscale)))
         entries["Camera.newHeight"] = str(int(round(camera.height * extractor.upscale)))
-    entries.update({
-        "Camera.fps": str(max(1, int(round(camera.fps)))),
-        "Camera.RGB": "1",  # we feed RGB frames, as endovo.data returns them
-        "ORBextractor.nFeatures": str(int(extractor.n_features)),
-        "ORBextractor.scaleFactor": _real(extractor.scale_factor),
-        "ORBextractor.nLevels": str(pyramid_levels(camera, extractor)),
-        "ORBextractor.iniThFAST": str(int(extractor.ini_th_fast)),
-        "ORBextractor.minThFAST": str(int(extractor.min_th_fast)),
-        # Only read with the viewer on; present so that the file also works with use_viewer=True.
-        "Viewer.KeyFrameSize": "0.05", "Viewer.KeyFrameLineWidth": "1.0", "Viewer.GraphLineWidth": "0.9",
-        "Viewer.PointSize": "2.0", "Viewer.CameraSize": "0.08", "Viewer.CameraLineWidth": "3.0",
-        "Viewer.ViewpointX": "0.0", "Viewer.ViewpointY": "-0.7", "Viewer.ViewpointZ": "-1.8",
-        "Viewer.ViewpointF": "500.0",
-    })
+    entries.update(
+        {
+            "Camera.fps": str(max(1, int(round(camera.fps)))),
+            "Camera.RGB": "1",  # we feed RGB frames, as endovo.data returns them
+            "ORBextractor.nFeatures": str(int(extractor.n_features)),
+            "ORBextractor.scaleFactor": _real(extractor.scale_factor),
+            "ORBextractor.nLevels": str(pyramid_levels(camera, extractor)),
+            "ORBextractor.iniThFAST": str(int(extractor.ini_th_fast)),
+            "ORBextractor.minThFAST": str(int(extractor.min_th_fast)),
+            # Only read with the viewer on; present so that the file also works with use_viewer=True.
+            "Viewer.KeyFrameSize": "0.05",
+            "Viewer.KeyFrameLineWidth": "1.0",
+            "Viewer.GraphLineWidth": "0.9",
+            "Viewer.PointSize": "2.0",
+            "Viewer.CameraSize": "0.08",
+            "Viewer.CameraLineWidth": "3.0",
+            "Viewer.ViewpointX": "0.0",
+            "Viewer.ViewpointY": "-0.7",
+            "Viewer.ViewpointZ": "-1.8",
+            "Viewer.ViewpointF": "500.0",
+        }
+    )
     return entries
 
 

@@ -21,9 +21,9 @@ import hashlib
 import json
 import math
 from collections import deque
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Iterable, Sequence
 
 import cv2
 import numpy as np
@@ -49,9 +49,9 @@ class VocabularyParams:
 
     k: int = 10
     levels: int = 4
-    frame_stride: int = 10         # use every n-th frame of each training sequence
-    max_descriptors: int = 60000   # subsample (seeded) before clustering; all sampled images count for IDF
-    max_iterations: int = 15       # k-majority iterations per node (stops earlier once assignments settle)
+    frame_stride: int = 10  # use every n-th frame of each training sequence
+    max_descriptors: int = 60000  # subsample (seeded) before clustering; all sampled images count for IDF
+    max_iterations: int = 15  # k-majority iterations per node (stops earlier once assignments settle)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -70,9 +70,9 @@ class VocabularyTree:
 
     k: int
     levels: int
-    parents: np.ndarray      # (n,) int, parents[0] = -1
+    parents: np.ndarray  # (n,) int, parents[0] = -1
     descriptors: np.ndarray  # (n, 32) uint8
-    weights: np.ndarray      # (n,) float
+    weights: np.ndarray  # (n,) float
     children: list[list[int]]
 
     @property
@@ -87,8 +87,9 @@ class VocabularyTree:
 def hamming(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamming distances (N, M) between packed binary descriptors a (N, 32) and b (M, 32)."""
     if hasattr(np, "bitwise_count"):  # numpy >= 2: popcount on 64-bit words, 8x fewer elements
-        x = np.bitwise_xor(np.ascontiguousarray(a).view(np.uint64)[:, None, :],
-                           np.ascontiguousarray(b).view(np.uint64)[None, :, :])
+        x = np.bitwise_xor(
+            np.ascontiguousarray(a).view(np.uint64)[:, None, :], np.ascontiguousarray(b).view(np.uint64)[None, :, :]
+        )
         return np.bitwise_count(x).sum(axis=2, dtype=np.int32)
     return _POPCOUNT[np.bitwise_xor(a[:, None, :], b[None, :, :])].sum(axis=2, dtype=np.int32)
 
@@ -122,7 +123,9 @@ def k_majority(descriptors: np.ndarray, k: int, rng: np.random.Generator, max_it
     return [np.nonzero(labels == c)[0] for c in range(len(centre_array)) if (labels == c).any()]
 
 
-def build_tree(descriptors: np.ndarray, k: int, levels: int, rng: np.random.Generator, max_iterations: int) -> VocabularyTree:
+def build_tree(
+    descriptors: np.ndarray, k: int, levels: int, rng: np.random.Generator, max_iterations: int
+) -> VocabularyTree:
     """Hierarchical k-majority tree, breadth first so that every parent precedes its children in the file.
 
     As in DBoW2's HKmeansStep, a set of at most k distinct descriptors becomes one leaf per descriptor, a
@@ -236,7 +239,9 @@ def check_vocabulary(path: str | Path) -> tuple[int, int]:
             f"{path}:1: not an ORB-SLAM text vocabulary (expected a header `k L scoring weighting`)"
         ) from None
     if not (2 <= k <= 20 and 1 <= levels <= 10 and 0 <= scoring <= 5 and 0 <= weighting <= 3):
-        raise VocabularyError(f"{path}:1: header values out of range (k={k}, L={levels}, scoring={scoring}, weighting={weighting})")
+        raise VocabularyError(
+            f"{path}:1: header values out of range (k={k}, L={levels}, scoring={scoring}, weighting={weighting})"
+        )
     return k, levels
 
 
@@ -247,8 +252,13 @@ def orb_descriptors(image_rgb: np.ndarray, extractor: ExtractorParams) -> np.nda
     if extractor.upscale != 1.0:
         gray = cv2.resize(gray, None, fx=extractor.upscale, fy=extractor.upscale, interpolation=cv2.INTER_LINEAR)
     orb = cv2.ORB_create(
-        nfeatures=extractor.n_features, scaleFactor=extractor.scale_factor, nlevels=extractor.n_levels,
-        edgeThreshold=19, patchSize=31, fastThreshold=extractor.min_th_fast, scoreType=cv2.ORB_FAST_SCORE,
+        nfeatures=extractor.n_features,
+        scaleFactor=extractor.scale_factor,
+        nlevels=extractor.n_levels,
+        edgeThreshold=19,
+        patchSize=31,
+        fastThreshold=extractor.min_th_fast,
+        scoreType=cv2.ORB_FAST_SCORE,
     )
     _, descriptors = orb.detectAndCompute(gray, None)
     return np.zeros((0, DESCRIPTOR_BYTES), np.uint8) if descriptors is None else descriptors
@@ -266,8 +276,11 @@ def training_frames(train_sequences: Iterable[str | Path], stride: int) -> list[
 def vocabulary_digest(frames: Sequence[Path], params: VocabularyParams, extractor: ExtractorParams) -> str:
     """sha256 over the builder version, all parameters and the bytes of every frame used."""
     digest = hashlib.sha256()
-    digest.update(json.dumps({"format": VOCABULARY_FORMAT, "params": asdict(params), "extractor": asdict(extractor)},
-                             sort_keys=True).encode())
+    digest.update(
+        json.dumps(
+            {"format": VOCABULARY_FORMAT, "params": asdict(params), "extractor": asdict(extractor)}, sort_keys=True
+        ).encode()
+    )
     for frame in frames:
         digest.update(hashlib.sha256(frame.read_bytes()).digest())
     return digest.hexdigest()
@@ -308,9 +321,14 @@ def ensure_vocabulary(
     tree = build_vocabulary(frames, params, extractor)
     write_text_atomically(path, format_vocabulary(tree))
     info = {
-        "digest": digest, "params": asdict(params), "extractor": asdict(extractor), "frames": len(frames),
-        "sequences": sorted({str(f.parent.parent) for f in frames}), "nodes": len(tree.parents) - 1,
-        "words": tree.num_words, "max_words": int(math.pow(params.k, params.levels)),
+        "digest": digest,
+        "params": asdict(params),
+        "extractor": asdict(extractor),
+        "frames": len(frames),
+        "sequences": sorted({str(f.parent.parent) for f in frames}),
+        "nodes": len(tree.parents) - 1,
+        "words": tree.num_words,
+        "max_words": int(math.pow(params.k, params.levels)),
     }
     write_text_atomically(path.with_suffix(".json"), json.dumps(info, indent=2) + "\n")
     return path

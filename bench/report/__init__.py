@@ -4,9 +4,10 @@
     endovo-report study=my-study tracking.uri=http://127.0.0.1:5000 lengths_mm=[10,50]
     python -m bench.report study=reproduce-cpu
 
-A report is never assembled from numbers held in memory (docs/architecture.md, "Data flow"): it reads the study's FINISHED evaluation
-runs (tags `study`, `run_type=evaluation`; the latest run per `method` and training `seed`: a learned method
-trained per seed has a row per seed and the mean ± sample sd over its seeds), their `metrics.csv`,
+A report is never assembled from numbers held in memory (docs/architecture.md, "Data flow"): it reads the
+study's FINISHED evaluation runs (tags `study`, `run_type=evaluation`; the latest run per `method` and training
+`seed`: a learned method trained per seed has a row per seed and the mean ± sample sd over its seeds), their
+`metrics.csv`,
 `trajectories/<sequence>.txt` and `ground_truth/<sequence>.txt` artifacts and, for learned methods, the
 per-epoch losses of the training run named by the `training_run_id` tag (names: bench/schema.py). So it can
 be re-made at any time without retraining or re-evaluating.
@@ -38,12 +39,22 @@ from typing import Any
 # markdown) load without MLflow or Hydra, while `from bench.report import main` (the console script
 # `endovo-report = "bench.report:main"`), `ReportError`, `run` keep working
 _EXPORTS = {
-    "main": "app", "run": "app", "report_options": "app",
-    "ReportResult": "build", "build_report": "build",
-    "ReportError": "core", "MethodRun": "core", "SampleTrack": "core", "format_value": "core",
-    "find_evaluation_runs": "mlflow_io", "load_samples": "mlflow_io",
-    "comparison_lines": "stats", "paired_wins": "stats",
-    "read_metrics_csv": "tables", "select_lengths": "tables", "summary_table": "tables",
+    "main": "app",
+    "run": "app",
+    "report_options": "app",
+    "ReportResult": "build",
+    "build_report": "build",
+    "ReportError": "core",
+    "MethodRun": "core",
+    "SampleTrack": "core",
+    "format_value": "core",
+    "find_evaluation_runs": "mlflow_io",
+    "load_samples": "mlflow_io",
+    "comparison_lines": "stats",
+    "paired_wins": "stats",
+    "read_metrics_csv": "tables",
+    "select_lengths": "tables",
+    "summary_table": "tables",
     "summary_markdown": "markdown",
 }
 __all__ = sorted(_EXPORTS)

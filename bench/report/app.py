@@ -5,16 +5,15 @@ from __future__ import annotations
 import json
 from typing import Any
 
-from bench.report.build import ReportResult, build_report  # first: MLflow's environment before mlflow loads
+import hydra
+from omegaconf import DictConfig
 
-import hydra  # noqa: E402
-from omegaconf import DictConfig  # noqa: E402
-
-from bench.config import ConfigError, value  # noqa: E402
-from bench.failures import EXIT_USER_ERROR, task_wrapper  # noqa: E402
-from bench.paths import CONFIG_DIR, resolve_path  # noqa: E402
-from bench.report.core import ReportError  # noqa: E402
-from bench.tracking import tracking_uri  # noqa: E402
+from bench.config import ConfigError, value
+from bench.failures import EXIT_USER_ERROR, task_wrapper
+from bench.paths import CONFIG_DIR, resolve_path
+from bench.report.build import ReportResult, build_report
+from bench.report.core import ReportError
+from bench.tracking import tracking_uri
 
 
 def report_options(cfg: DictConfig) -> dict[str, Any]:
@@ -22,10 +21,16 @@ def report_options(cfg: DictConfig) -> dict[str, Any]:
     lengths = value(cfg, "lengths_mm")
     if lengths is not None and not (isinstance(lengths, list) and all(isinstance(x, (int, float)) for x in lengths)):
         raise ConfigError(f"config key lengths_mm: expected a list of millimetres or null, got {lengths!r}")
-    options: dict[str, Any] = {"experiment": str(value(cfg, "experiment")), "lengths_mm": lengths,
-                               "log_to_mlflow": bool(value(cfg, "log_to_mlflow"))}
-    for name, key, kind in (("reference_length_mm", "reference_length_mm", float),
-                            ("sample_count", "sample_trajectories", int), ("dpi", "figures.dpi", int)):
+    options: dict[str, Any] = {
+        "experiment": str(value(cfg, "experiment")),
+        "lengths_mm": lengths,
+        "log_to_mlflow": bool(value(cfg, "log_to_mlflow")),
+    }
+    for name, key, kind in (
+        ("reference_length_mm", "reference_length_mm", float),
+        ("sample_count", "sample_trajectories", int),
+        ("dpi", "figures.dpi", int),
+    ):
         raw = value(cfg, key)
         try:
             options[name] = kind(raw)
@@ -45,7 +50,16 @@ def run(cfg: DictConfig) -> ReportResult:
 @task_wrapper("endovo-report", {ReportError: EXIT_USER_ERROR})
 def main(cfg: DictConfig) -> None:
     result = run(cfg)
-    print(json.dumps({"report": str(result.report_md), "metrics": str(result.metrics_csv),
-                      "figures": sorted(str(p) for p in result.figures.values()),
-                      "methods": [r.label for r in result.runs], "report_run_id": result.report_run_id,
-                      "notes": result.notes}, indent=2))
+    print(
+        json.dumps(
+            {
+                "report": str(result.report_md),
+                "metrics": str(result.metrics_csv),
+                "figures": sorted(str(p) for p in result.figures.values()),
+                "methods": [r.label for r in result.runs],
+                "report_run_id": result.report_run_id,
+                "notes": result.notes,
+            },
+            indent=2,
+        )
+    )

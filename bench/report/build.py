@@ -9,20 +9,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pandas as pd
+from mlflow.exceptions import MlflowException
+from mlflow.tracking import MlflowClient
 
-from bench.report import mlflow_io  # first: sets the MLflow environment before mlflow loads
-
-from mlflow.exceptions import MlflowException  # noqa: E402
-from mlflow.tracking import MlflowClient  # noqa: E402
-
-from endovo.atomic import write_folder_atomically  # noqa: E402
-from bench.environment import describe_machine  # noqa: E402
-from bench.report.checks import consistency_notes, failure_notes, missing_rpe_notes  # noqa: E402
-from bench.report.core import MethodRun, ReportError, representatives  # noqa: E402
-from bench.report.figures import figure_drawer  # noqa: E402
-from bench.report.markdown import ReportContent, render_markdown  # noqa: E402
-from bench.report.stats import comparison_blocks  # noqa: E402
-from bench.report.tables import (  # noqa: E402
+from bench.environment import describe_machine
+from bench.report import mlflow_io
+from bench.report.checks import consistency_notes, failure_notes, missing_rpe_notes
+from bench.report.core import MethodRun, ReportError, representatives
+from bench.report.figures import figure_drawer
+from bench.report.markdown import ReportContent, render_markdown
+from bench.report.stats import comparison_blocks
+from bench.report.tables import (
     ate_by_alignment,
     class_table,
     metric_columns,
@@ -33,6 +30,7 @@ from bench.report.tables import (  # noqa: E402
     summary_table,
     with_labels,
 )
+from endovo.atomic import write_folder_atomically
 
 
 @dataclass
@@ -53,17 +51,27 @@ class ReportResult:
     seed_summary: pd.DataFrame = field(default_factory=pd.DataFrame)
 
 
-def _write_files(built: Path, frame: pd.DataFrame, history: pd.DataFrame, draw: Callable[[Path], list[str]],
-                 content: ReportContent) -> None:
+def _write_files(
+    built: Path, frame: pd.DataFrame, history: pd.DataFrame, draw: Callable[[Path], list[str]], content: ReportContent
+) -> None:
     frame.to_csv(built / "metrics.csv", index=False)
     history.to_csv(built / "loss_curves.csv", index=False)
     content.figures = draw(built)
     (built / "report.md").write_text(render_markdown(content))
 
 
-def build_report(tracking_uri: str, study: str, out_dir: Path, *, experiment: str | None = None,
-                 lengths_mm: Sequence[float] | None = None, reference_length_mm: float = 50.0,
-                 sample_count: int = 4, dpi: int = 150, log_to_mlflow: bool = True) -> ReportResult:
+def build_report(
+    tracking_uri: str,
+    study: str,
+    out_dir: Path,
+    *,
+    experiment: str | None = None,
+    lengths_mm: Sequence[float] | None = None,
+    reference_length_mm: float = 50.0,
+    sample_count: int = 4,
+    dpi: int = 150,
+    log_to_mlflow: bool = True,
+) -> ReportResult:
     """Rebuild a study's report from its tracked evaluation runs, write it atomically and log it to MLflow."""
     experiment = experiment or study
     try:
@@ -83,25 +91,49 @@ def build_report(tracking_uri: str, study: str, out_dir: Path, *, experiment: st
         history, loss_notes = mlflow_io.training_histories(client, runs)
         errors = mlflow_io.all_sequence_errors(client, runs, Path(downloads))
         curves = mlflow_io.logged_curves(client, runs)
-    notes = (failure_notes(runs, summary, errors) + consistency_notes(runs, summary, lengths, ate, curves)
-             + missing_rpe_notes(primary, runs, lengths) + track_notes)
+    notes = (
+        failure_notes(runs, summary, errors)
+        + consistency_notes(runs, summary, lengths, ate, curves)
+        + missing_rpe_notes(primary, runs, lengths)
+        + track_notes
+    )
     seed_summary = seed_statistics(summary.set_index("method"), runs, metric_columns(lengths))
-    content = ReportContent(study=study, experiment=experiment, uri=tracking_uri, runs=runs, lengths=lengths,
-                            reference_mm=reference_length_mm, summary=summary, ate=ate,
-                            classes=class_table(primary, runs, lengths),
-                            comparison=comparison_blocks(summary, lengths, reference_length_mm, primary, labelled,
-                                                         ate),
-                            loss_notes=loss_notes, notes=notes, figures=[], machine=describe_machine(),
-                            seed_summary=seed_summary, seed_ate=seed_statistics(ate, runs, list(ate.columns)))
+    content = ReportContent(
+        study=study,
+        experiment=experiment,
+        uri=tracking_uri,
+        runs=runs,
+        lengths=lengths,
+        reference_mm=reference_length_mm,
+        summary=summary,
+        ate=ate,
+        classes=class_table(primary, runs, lengths),
+        comparison=comparison_blocks(summary, lengths, reference_length_mm, primary, labelled, ate),
+        loss_notes=loss_notes,
+        notes=notes,
+        figures=[],
+        machine=describe_machine(),
+        seed_summary=seed_summary,
+        seed_ate=seed_statistics(ate, runs, list(ate.columns)),
+    )
     draw = figure_drawer(primary, runs, lengths, tracks, sequences, history, dpi)
     write_folder_atomically(out_dir, lambda built: _write_files(built, frame, history, draw, content))
-    result = ReportResult(out_dir=out_dir, report_md=out_dir / "report.md", metrics_csv=out_dir / "metrics.csv",
-                          figures={name: out_dir / name for name in content.figures}, runs=runs, summary=summary,
-                          lengths_mm=lengths, notes=loss_notes + notes, seed_summary=seed_summary)
+    result = ReportResult(
+        out_dir=out_dir,
+        report_md=out_dir / "report.md",
+        metrics_csv=out_dir / "metrics.csv",
+        figures={name: out_dir / name for name in content.figures},
+        runs=runs,
+        summary=summary,
+        lengths_mm=lengths,
+        notes=loss_notes + notes,
+        seed_summary=seed_summary,
+    )
     if log_to_mlflow:
         try:
             result.report_run_id = mlflow_io.log_report(tracking_uri, experiment, study, out_dir, runs, lengths)
         except MlflowException as exc:
-            raise ReportError(f"the report is written to {out_dir}, but logging it to {tracking_uri} failed: "
-                              f"{exc.message}") from None
+            raise ReportError(
+                f"the report is written to {out_dir}, but logging it to {tracking_uri} failed: {exc.message}"
+            ) from None
     return result

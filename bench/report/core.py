@@ -108,8 +108,9 @@ def latest_runs(runs: Iterable[MethodRun]) -> list[MethodRun]:
             continue
         per_seed: dict[str, MethodRun] = {}
         for run in method_runs:
-            if run.seed is not None and (run.seed not in per_seed
-                                         or run.start_time_ms > per_seed[run.seed].start_time_ms):
+            if run.seed is not None and (
+                run.seed not in per_seed or run.start_time_ms > per_seed[run.seed].start_time_ms
+            ):
                 per_seed[run.seed] = run
         chosen += per_seed.values()
     return sorted(chosen, key=run_sort_key)

@@ -70,8 +70,15 @@ def _shared_legend(fig: Any, axes: Iterable[Any]) -> None:
         fig.legend(handles, labels, loc="outside right center", frameon=False)
 
 
-def _curve_panel(ax: Any, rows: pd.DataFrame, runs: Sequence[MethodRun], colours: dict[str, Any], ylabel: str,
-                 title: str, labels: dict[str, str] | None = None) -> None:
+def _curve_panel(
+    ax: Any,
+    rows: pd.DataFrame,
+    runs: Sequence[MethodRun],
+    colours: dict[str, Any],
+    ylabel: str,
+    title: str,
+    labels: dict[str, str] | None = None,
+) -> None:
     """One panel of RMSE against length; the line style says the kind, so coinciding baselines stay visible.
     Several rows per (method, length), one per seed: seaborn draws their mean and a ± sd band."""
     import seaborn as sns
@@ -80,15 +87,32 @@ def _curve_panel(ax: Any, rows: pd.DataFrame, runs: Sequence[MethodRun], colours
     present = [r for r in runs if r.method in set(rows["method"])]
     data = rows.assign(label=rows["method"].map(labels))
     styles = {labels[r.method]: KIND_STYLES.get(r.kind, ("", "o")) for r in present}
-    sns.lineplot(data=data, x="length_mm", y="value", hue="label", style="label",
-                 hue_order=[labels[r.method] for r in present], style_order=[labels[r.method] for r in present],
-                 dashes={k: v[0] for k, v in styles.items()}, markers={k: v[1] for k, v in styles.items()},
-                 palette={labels[r.method]: colours[r.method] for r in present}, errorbar="sd", ax=ax)
+    sns.lineplot(
+        data=data,
+        x="length_mm",
+        y="value",
+        hue="label",
+        style="label",
+        hue_order=[labels[r.method] for r in present],
+        style_order=[labels[r.method] for r in present],
+        dashes={k: v[0] for k, v in styles.items()},
+        markers={k: v[1] for k, v in styles.items()},
+        palette={labels[r.method]: colours[r.method] for r in present},
+        errorbar="sd",
+        ax=ax,
+    )
     ax.set(xlabel="trajectory length (mm)", ylabel=ylabel, title=title)
 
 
-def plot_error_vs_length(curves: pd.DataFrame, runs: Sequence[MethodRun], colours: dict[str, Any], path: Path,
-                         dpi: int, title: str, labels: dict[str, str] | None = None) -> None:
+def plot_error_vs_length(
+    curves: pd.DataFrame,
+    runs: Sequence[MethodRun],
+    colours: dict[str, Any],
+    path: Path,
+    dpi: int,
+    title: str,
+    labels: dict[str, str] | None = None,
+) -> None:
     """The paper's fig:error_vs_length: translation and rotation RMSE against trajectory length."""
     import seaborn as sns
 
@@ -97,17 +121,25 @@ def plot_error_vs_length(curves: pd.DataFrame, runs: Sequence[MethodRun], colour
     rows = curves[curves["method"].isin(methods)]
     with sns.axes_style("whitegrid"):
         fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), layout="constrained")
-        _curve_panel(axes[0], rows[rows["metric"] == "rpe_t_rmse"], runs, colours, "translation RMSE (mm)",
-                     "translation", labels)
-        _curve_panel(axes[1], rows[rows["metric"] == "rpe_r_rmse"], runs, colours, "rotation RMSE (deg)",
-                     "rotation", labels)
+        _curve_panel(
+            axes[0], rows[rows["metric"] == "rpe_t_rmse"], runs, colours, "translation RMSE (mm)", "translation", labels
+        )
+        _curve_panel(
+            axes[1], rows[rows["metric"] == "rpe_r_rmse"], runs, colours, "rotation RMSE (deg)", "rotation", labels
+        )
         fig.suptitle(title)
         _shared_legend(fig, axes)
         _save(fig, path, dpi)
 
 
-def plot_error_vs_length_by_class(curves: pd.DataFrame, runs: Sequence[MethodRun], colours: dict[str, Any],
-                                  path: Path, dpi: int, labels: dict[str, str] | None = None) -> bool:
+def plot_error_vs_length_by_class(
+    curves: pd.DataFrame,
+    runs: Sequence[MethodRun],
+    colours: dict[str, Any],
+    path: Path,
+    dpi: int,
+    labels: dict[str, str] | None = None,
+) -> bool:
     """Translation (top) and rotation (bottom) RMSE against length, one column per trajectory class."""
     import seaborn as sns
 
@@ -117,23 +149,46 @@ def plot_error_vs_length_by_class(curves: pd.DataFrame, runs: Sequence[MethodRun
     if not classes:
         return False
     with sns.axes_style("whitegrid"):
-        fig, axes = plt.subplots(2, len(classes), figsize=(4 * len(classes) + 2.5, 7), squeeze=False,
-                                 sharey="row", layout="constrained")
+        fig, axes = plt.subplots(
+            2, len(classes), figsize=(4 * len(classes) + 2.5, 7), squeeze=False, sharey="row", layout="constrained"
+        )
         for j, name in enumerate(classes):
             rows = classed[classed["trajectory_class"] == name]
-            _curve_panel(axes[0, j], rows[rows["metric"] == "rpe_t_rmse"], runs, colours, "translation RMSE (mm)",
-                         f"{name}: translation", labels)
-            _curve_panel(axes[1, j], rows[rows["metric"] == "rpe_r_rmse"], runs, colours, "rotation RMSE (deg)",
-                         f"{name}: rotation", labels)
+            _curve_panel(
+                axes[0, j],
+                rows[rows["metric"] == "rpe_t_rmse"],
+                runs,
+                colours,
+                "translation RMSE (mm)",
+                f"{name}: translation",
+                labels,
+            )
+            _curve_panel(
+                axes[1, j],
+                rows[rows["metric"] == "rpe_r_rmse"],
+                runs,
+                colours,
+                "rotation RMSE (deg)",
+                f"{name}: rotation",
+                labels,
+            )
             axes[0, j].set_xlabel("")
         _shared_legend(fig, axes.ravel())
         _save(fig, path, dpi)
     return True
 
 
-def plot_trajectories(tracks: Sequence[SampleTrack], runs: Sequence[MethodRun], sequences: Sequence[str],
-                      classes: dict[str, str], colours: dict[str, Any], path: Path, dpi: int, title: str,
-                      labels: dict[str, str] | None = None) -> bool:
+def plot_trajectories(
+    tracks: Sequence[SampleTrack],
+    runs: Sequence[MethodRun],
+    sequences: Sequence[str],
+    classes: dict[str, str],
+    colours: dict[str, Any],
+    path: Path,
+    dpi: int,
+    title: str,
+    labels: dict[str, str] | None = None,
+) -> bool:
     """Sample trajectories with their ground truth, top view (x-z plane of the world frame) in mm."""
     import seaborn as sns
 
@@ -146,19 +201,23 @@ def plot_trajectories(tracks: Sequence[SampleTrack], runs: Sequence[MethodRun], 
     cols = min(2, len(sequences))
     rows = math.ceil(len(sequences) / cols)
     with sns.axes_style("whitegrid"):
-        fig, axes = plt.subplots(rows, cols, figsize=(5 * cols + 2.5, 4.5 * rows), squeeze=False,
-                                 layout="constrained")
+        fig, axes = plt.subplots(rows, cols, figsize=(5 * cols + 2.5, 4.5 * rows), squeeze=False, layout="constrained")
         for ax, sequence in zip(axes.ravel(), sequences):
             shown = sorted((t for t in tracks if t.sequence == sequence), key=lambda t: methods.index(t.method))
             if shown:
                 gt = shown[0].ground_truth_mm
                 ax.plot(gt[:, 0], gt[:, 2], color="black", linestyle="--", linewidth=1.5, label="ground truth")
             for track in shown:
-                ax.plot(track.estimate_mm[:, 0], track.estimate_mm[:, 2], color=colours[track.method],
-                        linewidth=1.2, label=labels[track.method])
+                ax.plot(
+                    track.estimate_mm[:, 0],
+                    track.estimate_mm[:, 2],
+                    color=colours[track.method],
+                    linewidth=1.2,
+                    label=labels[track.method],
+                )
             ax.set(xlabel="x (mm)", ylabel="z (mm)", title=f"{sequence} ({classes.get(sequence, 'no class')})")
             ax.set_aspect("equal", adjustable="datalim")
-        for ax in axes.ravel()[len(sequences):]:
+        for ax in axes.ravel()[len(sequences) :]:
             ax.set_visible(False)
         fig.suptitle(title)
         _shared_legend(fig, axes.ravel())
@@ -166,8 +225,9 @@ def plot_trajectories(tracks: Sequence[SampleTrack], runs: Sequence[MethodRun], 
     return True
 
 
-def plot_loss_curves(history: pd.DataFrame, runs: Sequence[MethodRun], path: Path, dpi: int,
-                     titles: dict[str, str] | None = None) -> bool:
+def plot_loss_curves(
+    history: pd.DataFrame, runs: Sequence[MethodRun], path: Path, dpi: int, titles: dict[str, str] | None = None
+) -> bool:
     """Training and validation loss per epoch of each learned method (the paper's fig:loss_goodfit); several
     training runs of a method (its seeds): their mean, band ± sd."""
     import seaborn as sns
@@ -178,12 +238,21 @@ def plot_loss_curves(history: pd.DataFrame, runs: Sequence[MethodRun], path: Pat
     if not methods:
         return False
     with sns.axes_style("whitegrid"):
-        fig, axes = plt.subplots(1, len(methods), figsize=(4.5 * len(methods) + 1.5, 3.8), squeeze=False,
-                                 layout="constrained")
+        fig, axes = plt.subplots(
+            1, len(methods), figsize=(4.5 * len(methods) + 1.5, 3.8), squeeze=False, layout="constrained"
+        )
         for ax, method in zip(axes[0], methods):
             rows = shown[shown["method"] == method].assign(split=lambda d: d["metric"].map(PLOTTED_LOSSES))
-            sns.lineplot(data=rows, x="epoch", y="value", hue="split", hue_order=list(PLOTTED_LOSSES.values()),
-                         marker="o", errorbar="sd", ax=ax)
+            sns.lineplot(
+                data=rows,
+                x="epoch",
+                y="value",
+                hue="split",
+                hue_order=list(PLOTTED_LOSSES.values()),
+                marker="o",
+                errorbar="sd",
+                ax=ax,
+            )
             if (rows["value"] > 0).all():
                 ax.set_yscale("log")
             ax.set(xlabel="epoch", ylabel="loss", title=(titles or {}).get(method, method))
@@ -211,8 +280,9 @@ def _legend_names(runs: Sequence[MethodRun]) -> tuple[dict[str, str], dict[str, 
             curves[method] = tracks[method] = f"{method} ({first.alignment})"
             continue
         tracks[method] = f"{method} ({first.alignment}, seed {first.seed})"
-        curves[method] = (f"{method} ({first.alignment}, mean of {len(group)} seeds)" if len(group) > 1
-                          else tracks[method])
+        curves[method] = (
+            f"{method} ({first.alignment}, mean of {len(group)} seeds)" if len(group) > 1 else tracks[method]
+        )
     return curves, tracks
 
 
@@ -222,8 +292,15 @@ def _by_method(curves: pd.DataFrame, runs: Sequence[MethodRun]) -> pd.DataFrame:
     return curves.assign(method=curves["method"].map(lambda label: method_of.get(label, label)))
 
 
-def figure_drawer(primary: pd.DataFrame, runs: list[MethodRun], lengths: list[float], tracks: list[SampleTrack],
-                  sequences: list[str], history: pd.DataFrame, dpi: int) -> Callable[[Path], list[str]]:
+def figure_drawer(
+    primary: pd.DataFrame,
+    runs: list[MethodRun],
+    lengths: list[float],
+    tracks: list[SampleTrack],
+    sequences: list[str],
+    history: pd.DataFrame,
+    dpi: int,
+) -> Callable[[Path], list[str]]:
     """A function drawing every figure that has data into a folder and returning the file names. `primary`:
     the rows under each run's own alignment, `method` = run label; `tracks`: of the representatives (one run
     per method, the smallest seed); `history`: the training losses, `method` = the method."""
@@ -240,19 +317,45 @@ def figure_drawer(primary: pd.DataFrame, runs: list[MethodRun], lengths: list[fl
 
     def draw(folder: Path) -> list[str]:
         written = ["error_vs_length.png"]
-        plot_error_vs_length(overall, methods, colours, folder / "error_vs_length.png", dpi,
-                             "RMSE against trajectory length, all methods", curve_names)
+        plot_error_vs_length(
+            overall,
+            methods,
+            colours,
+            folder / "error_vs_length.png",
+            dpi,
+            "RMSE against trajectory length, all methods",
+            curve_names,
+        )
         if trad:
-            plot_error_vs_length(overall, trad, colours, folder / "error_vs_length_trad.png", dpi,
-                                 "RMSE against trajectory length, traditional and trivial methods", curve_names)
+            plot_error_vs_length(
+                overall,
+                trad,
+                colours,
+                folder / "error_vs_length_trad.png",
+                dpi,
+                "RMSE against trajectory length, traditional and trivial methods",
+                curve_names,
+            )
             written.append("error_vs_length_trad.png")
-        if plot_error_vs_length_by_class(by_class, methods, colours, folder / "error_vs_length_by_class.png", dpi,
-                                         curve_names):
+        if plot_error_vs_length_by_class(
+            by_class, methods, colours, folder / "error_vs_length_by_class.png", dpi, curve_names
+        ):
             written.append("error_vs_length_by_class.png")
-        for name, group, title in (("trajectories.png", learned, "learned methods"),
-                                   ("trajectories_trad.png", trad, "traditional and trivial methods")):
-            if group and plot_trajectories(tracks, group, sequences, classes, colours, folder / name, dpi,
-                                           f"Sample test trajectories, {title} (top view)", track_names):
+        for name, group, title in (
+            ("trajectories.png", learned, "learned methods"),
+            ("trajectories_trad.png", trad, "traditional and trivial methods"),
+        ):
+            if group and plot_trajectories(
+                tracks,
+                group,
+                sequences,
+                classes,
+                colours,
+                folder / name,
+                dpi,
+                f"Sample test trajectories, {title} (top view)",
+                track_names,
+            ):
                 written.append(name)
         if plot_loss_curves(history, methods, folder / "loss_curves.png", dpi, loss_titles):
             written.append("loss_curves.png")

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from typing import Any
 
 import pandas as pd
@@ -24,14 +24,17 @@ def markdown_table(header: list[str], rows: list[list[str]]) -> list[str]:
 
 
 def _metric_header(lengths: Sequence[float]) -> list[str]:
-    return (["ATE RMSE (mm)"] + [f"RPE t @{mm:g} mm (mm)" for mm in lengths]
-            + [f"RPE r @{mm:g} mm (deg)" for mm in lengths])
+    return (
+        ["ATE RMSE (mm)"] + [f"RPE t @{mm:g} mm (mm)" for mm in lengths] + [f"RPE r @{mm:g} mm (deg)" for mm in lengths]
+    )
 
 
 def _metric_cells(row: pd.Series, lengths: Sequence[float]) -> list[str]:
-    return ([format_value(row.get("ate_rmse_mm"))]
-            + [format_value(row.get(curve_column("rpe_t_rmse", mm))) for mm in lengths]
-            + [format_value(row.get(curve_column("rpe_r_rmse", mm))) for mm in lengths])
+    return (
+        [format_value(row.get("ate_rmse_mm"))]
+        + [format_value(row.get(curve_column("rpe_t_rmse", mm))) for mm in lengths]
+        + [format_value(row.get(curve_column("rpe_r_rmse", mm))) for mm in lengths]
+    )
 
 
 def mean_sd(mean: Any, sd: Any, digits: int = 2) -> str:
@@ -55,21 +58,32 @@ def _per_seed_counts(values: pd.Series) -> str:
 def summary_markdown(summary: pd.DataFrame, lengths: Sequence[float], seeds: pd.DataFrame | None = None) -> list[str]:
     """The table of methods against metrics; with `seeds` (tables.seed_statistics of the summary), a row of means
     ± sample sd over seeds before the per-seed rows of each method evaluated with several seeds."""
-    header = ["Method", "Kind", "Alignment"] + _metric_header(lengths) + ["Coverage", "Time/frame (ms)",
-                                                                         "Sequences", "Failed"]
+    header = (
+        ["Method", "Kind", "Alignment"]
+        + _metric_header(lengths)
+        + ["Coverage", "Time/frame (ms)", "Sequences", "Failed"]
+    )
     stats = {} if seeds is None or seeds.empty else {str(r["method"]): r for _, r in seeds.iterrows()}
     rows = []
     for _, row in summary.iterrows():
         base = str(row.get("base_method") or row["method"])
         if base in stats:
             stat, per_seed = stats.pop(base), summary[summary["base_method"] == base]
-            rows.append([seed_row_label(base, int(stat["seeds"])), str(stat["kind"]), str(stat["alignment"])]
-                        + [mean_sd(stat[c], stat[f"{c}_sd"], 3 if c == "coverage" else 2)
-                           for c in metric_columns(lengths)]
-                        + [_per_seed_counts(per_seed["sequences"]), _per_seed_counts(per_seed["failed"])])
-        rows.append([row["method"], row["kind"], row["alignment"]] + _metric_cells(row, lengths)
-                    + [format_value(row.get("coverage"), 3), format_value(row.get("time_per_frame_ms")),
-                       str(int(row["sequences"])), str(int(row["failed"]))])
+            rows.append(
+                [seed_row_label(base, int(stat["seeds"])), str(stat["kind"]), str(stat["alignment"])]
+                + [mean_sd(stat[c], stat[f"{c}_sd"], 3 if c == "coverage" else 2) for c in metric_columns(lengths)]
+                + [_per_seed_counts(per_seed["sequences"]), _per_seed_counts(per_seed["failed"])]
+            )
+        rows.append(
+            [row["method"], row["kind"], row["alignment"]]
+            + _metric_cells(row, lengths)
+            + [
+                format_value(row.get("coverage"), 3),
+                format_value(row.get("time_per_frame_ms")),
+                str(int(row["sequences"])),
+                str(int(row["failed"])),
+            ]
+        )
     return markdown_table(header, rows)
 
 
@@ -85,11 +99,17 @@ def ate_markdown(ate: pd.DataFrame, seeds: pd.DataFrame | None = None, runs: Seq
     for label, row in ate.iterrows():
         if label in first:
             stat = stats[first[label]]
-            rows.append([seed_row_label(first[label], int(stat["seeds"]))]
-                        + [mean_sd(stat[a], stat[f"{a}_sd"]) for a in ate.columns])
+            rows.append(
+                [seed_row_label(first[label], int(stat["seeds"]))]
+                + [mean_sd(stat[a], stat[f"{a}_sd"]) for a in ate.columns]
+            )
         rows.append([label] + [format_value(v) for v in row.tolist()])
-    return ["", "ATE RMSE under each alignment the evaluation computed (`se3`: rotation and translation fitted; "
-            "`sim3`: also the scale), for comparisons on equal terms:", ""] + markdown_table(header, rows)
+    return [
+        "",
+        "ATE RMSE under each alignment the evaluation computed (`se3`: rotation and translation fitted; "
+        "`sim3`: also the scale), for comparisons on equal terms:",
+        "",
+    ] + markdown_table(header, rows)
 
 
 def seeds_markdown(runs: Sequence[MethodRun]) -> list[str]:
@@ -97,25 +117,37 @@ def seeds_markdown(runs: Sequence[MethodRun]) -> list[str]:
     groups = seed_groups(runs)
     seeded = {m: g for m, g in groups.items() if all(r.seed for r in g)}
     if not seeded:
-        return ["No evaluation run of this study has a training seed (tag `seed`): every method was evaluated "
-                "once."]
-    lines = ["Every learned method is trained once per seed (`profile.reproduce.seeds`) and each training run "
-             "is evaluated as its own MLflow run (tag `seed`). The tables give each seed its own row and, with "
-             "two seeds or more, a row of the mean ± sample standard deviation (ddof=1) over the seeds; the "
-             "comparison with the trivial baselines is made per seed. The error-vs-length figures draw the mean "
-             "over seeds (band: ± sd), the trajectory figures the smallest seed's estimate.", ""]
-    rows = [[m, str(len(g)), ", ".join(f"{r.seed}: `{r.training_run_id}`" if r.training_run_id else
-                                       f"{r.seed}: {MISSING}" for r in g)] for m, g in seeded.items()]
+        return ["No evaluation run of this study has a training seed (tag `seed`): every method was evaluated once."]
+    lines = [
+        "Every learned method is trained once per seed (`profile.reproduce.seeds`) and each training run "
+        "is evaluated as its own MLflow run (tag `seed`). The tables give each seed its own row and, with "
+        "two seeds or more, a row of the mean ± sample standard deviation (ddof=1) over the seeds; the "
+        "comparison with the trivial baselines is made per seed. The error-vs-length figures draw the mean "
+        "over seeds (band: ± sd), the trajectory figures the smallest seed's estimate.",
+        "",
+    ]
+    rows = [
+        [
+            m,
+            str(len(g)),
+            ", ".join(f"{r.seed}: `{r.training_run_id}`" if r.training_run_id else f"{r.seed}: {MISSING}" for r in g),
+        ]
+        for m, g in seeded.items()
+    ]
     lines += markdown_table(["Method", "Seeds", "Training run of each seed"], rows) + [""]
     learned = {m: [r.seed for r in g] for m, g in seeded.items() if g[0].kind == "learned"}
     if len({tuple(s) for s in learned.values()}) > 1:
-        lines.append("- The learned methods were not evaluated with the same seeds ("
-                     + "; ".join(f"{m}: {', '.join(str(x) for x in s)}" for m, s in learned.items())
-                     + "): their means are over different numbers of training runs.")
+        lines.append(
+            "- The learned methods were not evaluated with the same seeds ("
+            + "; ".join(f"{m}: {', '.join(str(x) for x in s)}" for m, s in learned.items())
+            + "): their means are over different numbers of training runs."
+        )
     once = [m for m, g in groups.items() if m not in seeded and g[0].kind == "learned"]
     if once:
-        lines.append(f"- Learned methods evaluated once, without a training seed (an explicit checkpoint, or an "
-                     f"evaluation from before runs were tagged with seeds): {', '.join(once)}.")
+        lines.append(
+            f"- Learned methods evaluated once, without a training seed (an explicit checkpoint, or an "
+            f"evaluation from before runs were tagged with seeds): {', '.join(once)}."
+        )
     fixed = [m for m, g in groups.items() if m not in seeded and g[0].kind != "learned"]
     if fixed:
         lines.append(f"- Evaluated once (nothing trained, no seed): {', '.join(fixed)}.")
@@ -127,38 +159,57 @@ def class_markdown(table: pd.DataFrame, lengths: Sequence[float]) -> list[str]:
     if table.empty:
         return ["No sequence has a trajectory class."]
     header = ["Method", "Class", "Sequences"] + _metric_header(lengths)
-    rows = [[row["method"], row["trajectory_class"], str(int(row["sequences"]))] + _metric_cells(row, lengths)
-            for _, row in table.iterrows()]
+    rows = [
+        [row["method"], row["trajectory_class"], str(int(row["sequences"]))] + _metric_cells(row, lengths)
+        for _, row in table.iterrows()
+    ]
     return markdown_table(header, rows)
 
 
 def _utc(ms: int | None) -> str:
     if not ms:
         return MISSING
-    return datetime.fromtimestamp(ms / 1000.0, tz=timezone.utc).isoformat(timespec="seconds")
+    return datetime.fromtimestamp(ms / 1000.0, tz=UTC).isoformat(timespec="seconds")
 
 
 def provenance_markdown(runs: Sequence[MethodRun], machine: dict[str, Any]) -> list[str]:
     """Which runs, code, data and machine the numbers come from, and whether they agree across methods."""
     header = ["Method", "Evaluation run", "Finished (UTC)", "Profile", "Git commit", "Dataset digest", "Training run"]
-    rows = [[r.label, f"`{r.run_id}`", _utc(r.end_time_ms), r.tags.get(schema.TAG_PROFILE, MISSING),
-             r.tags.get(schema.TAG_GIT_COMMIT, MISSING)[:12], r.tags.get(schema.TAG_DATASET_DIGEST, MISSING)[:12],
-             f"`{r.training_run_id}`" if r.training_run_id else MISSING] for r in runs]
+    rows = [
+        [
+            r.label,
+            f"`{r.run_id}`",
+            _utc(r.end_time_ms),
+            r.tags.get(schema.TAG_PROFILE, MISSING),
+            r.tags.get(schema.TAG_GIT_COMMIT, MISSING)[:12],
+            r.tags.get(schema.TAG_DATASET_DIGEST, MISSING)[:12],
+            f"`{r.training_run_id}`" if r.training_run_id else MISSING,
+        ]
+        for r in runs
+    ]
     lines = markdown_table(header, rows) + [""]
-    for tag, what in ((schema.TAG_PROFILE, "profiles"), (schema.TAG_GIT_COMMIT, "git commits"),
-                      (schema.TAG_DATASET_DIGEST, "dataset digests")):
+    for tag, what in (
+        (schema.TAG_PROFILE, "profiles"),
+        (schema.TAG_GIT_COMMIT, "git commits"),
+        (schema.TAG_DATASET_DIGEST, "dataset digests"),
+    ):
         distinct = sorted({r.tags.get(tag, "unknown") for r in runs})
         if len(distinct) > 1:
-            lines.append(f"- The methods come from {len(distinct)} different {what} ({', '.join(distinct)}): "
-                         "they are not strictly comparable.")
+            lines.append(
+                f"- The methods come from {len(distinct)} different {what} ({', '.join(distinct)}): "
+                "they are not strictly comparable."
+            )
     starts = [r.start_time_ms for r in runs if r.start_time_ms]
     ends = [r.end_time_ms for r in runs if r.end_time_ms]
-    lines.append(f"- Evaluations ran from {_utc(min(starts) if starts else None)} to "
-                 f"{_utc(max(ends) if ends else None)}.")
-    lines.append(f"- Report built {machine['date']} on {machine['cpu']} ({machine['cores']} usable cores), Python "
-                 f"{machine['python']}, {machine['platform']}; report code at git commit {machine['git_commit']}"
-                 f"{' (with uncommitted changes)' if machine['git_dirty'] else ''}. This is the machine that built "
-                 "the report; it need not be the one that ran the evaluations.")
+    lines.append(
+        f"- Evaluations ran from {_utc(min(starts) if starts else None)} to {_utc(max(ends) if ends else None)}."
+    )
+    lines.append(
+        f"- Report built {machine['date']} on {machine['cpu']} ({machine['cores']} usable cores), Python "
+        f"{machine['python']}, {machine['platform']}; report code at git commit {machine['git_commit']}"
+        f"{' (with uncommitted changes)' if machine['git_dirty'] else ''}. This is the machine that built "
+        "the report; it need not be the one that ran the evaluations."
+    )
     return lines
 
 
@@ -180,8 +231,8 @@ class ReportContent:
     notes: list[str]
     figures: list[str]
     machine: dict[str, Any]
-    seed_summary: pd.DataFrame | None = None        # tables.seed_statistics of `summary`
-    seed_ate: pd.DataFrame | None = None            # tables.seed_statistics of `ate`
+    seed_summary: pd.DataFrame | None = None  # tables.seed_statistics of `summary`
+    seed_ate: pd.DataFrame | None = None  # tables.seed_statistics of `ate`
 
 
 def training_markdown(runs: Sequence[MethodRun], loss_notes: Sequence[str]) -> list[str]:
@@ -195,10 +246,15 @@ def training_markdown(runs: Sequence[MethodRun], loss_notes: Sequence[str]) -> l
     for run in learned:
         if run.label not in skipped:
             drawn.setdefault(run.method, []).append(run)
-    names = [f"{m} (mean over seeds {', '.join(str(r.seed) for r in g)}, band ± sd)" if len(g) > 1 else g[0].label
-             for m, g in drawn.items()]
-    lines = [f"- Training and validation loss per epoch of {', '.join(names)}: `loss_curves.png` "
-             "(data: `loss_curves.csv`)." if drawn else "- No learned method has a training run with losses."]
+    names = [
+        f"{m} (mean over seeds {', '.join(str(r.seed) for r in g)}, band ± sd)" if len(g) > 1 else g[0].label
+        for m, g in drawn.items()
+    ]
+    lines = [
+        f"- Training and validation loss per epoch of {', '.join(names)}: `loss_curves.png` (data: `loss_curves.csv`)."
+        if drawn
+        else "- No learned method has a training run with losses."
+    ]
     return lines + [f"- {note}" for note in loss_notes]
 
 
@@ -212,31 +268,41 @@ def comparison_markdown(blocks: Sequence[tuple[str | None, list[str]]]) -> list[
 
 def render_markdown(c: ReportContent) -> str:
     """report.md: tables, the comparison with the trivial baselines, figures, provenance and notes."""
-    lines = [f"# EndoVO Bench report: {c.study}", "",
-             f"Rebuilt from {len(c.runs)} FINISHED evaluation runs (the latest per method and training seed) in "
-             "MLflow experiment "
-             f"`{c.experiment}` of tracking store `{c.uri}`. Re-make it with `endovo-report study={c.study}`.", "",
-             "## Methods against metrics", "",
-             "Means over the test sequences. ATE: RMSE of the absolute trajectory error after the stated alignment "
-             "(`none` = no alignment, the learned methods' own scale; `sim3` = Umeyama with scale). RPE: RMSE of "
-             "the relative pose error over all pairs whose ground-truth path length between them is the stated "
-             "length (translation in mm, rotation in degrees). Coverage: fraction of ground-truth frames with an "
-             "estimate; Failed: sequences without a usable estimate (coverage 0). All metrics computed by evo.", ""]
+    lines = [
+        f"# EndoVO Bench report: {c.study}",
+        "",
+        f"Rebuilt from {len(c.runs)} FINISHED evaluation runs (the latest per method and training seed) in "
+        "MLflow experiment "
+        f"`{c.experiment}` of tracking store `{c.uri}`. Re-make it with `endovo-report study={c.study}`.",
+        "",
+        "## Methods against metrics",
+        "",
+        "Means over the test sequences. ATE: RMSE of the absolute trajectory error after the stated alignment "
+        "(`none` = no alignment, the learned methods' own scale; `sim3` = Umeyama with scale). RPE: RMSE of "
+        "the relative pose error over all pairs whose ground-truth path length between them is the stated "
+        "length (translation in mm, rotation in degrees). Coverage: fraction of ground-truth frames with an "
+        "estimate; Failed: sequences without a usable estimate (coverage 0). All metrics computed by evo.",
+        "",
+    ]
     lines += summary_markdown(c.summary, c.lengths, c.seed_summary) + ate_markdown(c.ate, c.seed_ate, c.runs)
     lines += ["", "## Seeds", ""] + seeds_markdown(c.runs) + ["", "## By trajectory class", ""]
     lines += class_markdown(c.classes, c.lengths) + ["", f"## {COMPARISON_HEADING}", ""]
-    lines += [f"Each comparison uses the evaluated path length nearest {c.reference_mm:g} mm "
-              "(`reference_length_mm`) at which both methods have values; a method beats a baseline when its "
-              "mean translation RPE there is lower and it is lower on significantly more test sequences than "
-              f"chance gives (one-sided sign test, p < {SIGNIFICANCE:g}). The same rule decides the ATE without "
-              "alignment (per test sequence, the method's unaligned ATE against the baseline's); the Sim(3)-"
-              "aligned ATE (the trajectory's shape once scale, rotation and offset are fitted) is compared with "
-              "constant_velocity's by its mean. A method "
-              "evaluated per training seed is judged on each seed.", ""]
+    lines += [
+        f"Each comparison uses the evaluated path length nearest {c.reference_mm:g} mm "
+        "(`reference_length_mm`) at which both methods have values; a method beats a baseline when its "
+        "mean translation RPE there is lower and it is lower on significantly more test sequences than "
+        f"chance gives (one-sided sign test, p < {SIGNIFICANCE:g}). The same rule decides the ATE without "
+        "alignment (per test sequence, the method's unaligned ATE against the baseline's); the Sim(3)-"
+        "aligned ATE (the trajectory's shape once scale, rotation and offset are fitted) is compared with "
+        "constant_velocity's by its mean. A method "
+        "evaluated per training seed is judged on each seed.",
+        "",
+    ]
     lines += comparison_markdown(c.comparison) + ["", "## Training", ""]
     lines += training_markdown(c.runs, c.loss_notes)
     lines += ["", "## Figures", ""] + [f"![{name}]({name})" for name in c.figures] + ["", "## Provenance", ""]
     lines += provenance_markdown(c.runs, c.machine) + ["", "## Notes", ""]
-    lines += [f"- {note}" for note in c.notes] or ["- None: every logged metric agrees with metrics.csv and every "
-                                                   "sample trajectory was drawn."]
+    lines += [f"- {note}" for note in c.notes] or [
+        "- None: every logged metric agrees with metrics.csv and every sample trajectory was drawn."
+    ]
     return "\n".join(lines) + "\n"

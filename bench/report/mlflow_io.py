@@ -11,18 +11,13 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+import mlflow
 import pandas as pd
+from mlflow.exceptions import MlflowException
+from mlflow.tracking import MlflowClient
 
-from bench.tracking import tracked_run  # sets MLFLOW_DISABLE_TELEMETRY before mlflow loads
-
-os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # dozens of small files: no bars
-
-import mlflow  # noqa: E402
-from mlflow.exceptions import MlflowException  # noqa: E402
-from mlflow.tracking import MlflowClient  # noqa: E402
-
-from bench import schema  # noqa: E402
-from bench.report.core import (  # noqa: E402
+from bench import schema
+from bench.report.core import (
     LOSS_METRICS,
     PLOTTED_LOSSES,
     MethodRun,
@@ -31,24 +26,35 @@ from bench.report.core import (  # noqa: E402
     describe,
     latest_runs,
 )
-from bench.report.tables import LOGGED_CURVES, REPORT_COLUMNS, read_metrics_csv, sort_frame  # noqa: E402
-from endovo.data.errors import DatasetError  # noqa: E402
-from endovo.evaluate import FRAME_COLUMNS, EvaluationError, align_estimate, associate  # noqa: E402
-from endovo.trajectory import Trajectory  # noqa: E402
+from bench.report.tables import LOGGED_CURVES, REPORT_COLUMNS, read_metrics_csv, sort_frame
+from bench.tracking import tracked_run
+from endovo.data.errors import DatasetError
+from endovo.evaluate import FRAME_COLUMNS, EvaluationError, align_estimate, associate
+from endovo.trajectory import Trajectory
 
 RUN_PAGE = 1000
 HISTORY_COLUMNS = ["method", "seed", "training_run_id", "metric", "epoch", "value"]
 
+os.environ.setdefault(
+    "MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false"
+)  # dozens of small files: no bars (read per download)
+
 
 # --- finding the runs -----------------------------------------------------------------------------------------
+
 
 def _search_all(client: MlflowClient, experiment_id: str, filter_string: str) -> list[Any]:
     """Every run matching the filter, newest first (search_runs pages at most RUN_PAGE runs at a time)."""
     runs: list[Any] = []
     token = None
     while True:
-        page = client.search_runs([experiment_id], filter_string=filter_string, max_results=RUN_PAGE,
-                                  order_by=["attributes.start_time DESC"], page_token=token)
+        page = client.search_runs(
+            [experiment_id],
+            filter_string=filter_string,
+            max_results=RUN_PAGE,
+            order_by=["attributes.start_time DESC"],
+            page_token=token,
+        )
         runs += list(page)
         token = page.token
         if not token:
@@ -57,10 +63,16 @@ def _search_all(client: MlflowClient, experiment_id: str, filter_string: str) ->
 
 def to_method_run(run: Any) -> MethodRun:
     tags = dict(run.data.tags)
-    return MethodRun(method=tags.get(schema.TAG_METHOD) or run.info.run_name, kind=tags.get(schema.TAG_KIND, "unknown"),
-                     alignment=tags.get(schema.TAG_ALIGNMENT, "unknown"), run_id=run.info.run_id,
-                     start_time_ms=int(run.info.start_time or 0), end_time_ms=run.info.end_time,
-                     tags=tags, metrics=dict(run.data.metrics))
+    return MethodRun(
+        method=tags.get(schema.TAG_METHOD) or run.info.run_name,
+        kind=tags.get(schema.TAG_KIND, "unknown"),
+        alignment=tags.get(schema.TAG_ALIGNMENT, "unknown"),
+        run_id=run.info.run_id,
+        start_time_ms=int(run.info.start_time or 0),
+        end_time_ms=run.info.end_time,
+        tags=tags,
+        metrics=dict(run.data.metrics),
+    )
 
 
 def find_evaluation_runs(client: MlflowClient, uri: str, study: str, experiment: str | None = None) -> list[MethodRun]:
@@ -72,22 +84,26 @@ def find_evaluation_runs(client: MlflowClient, uri: str, study: str, experiment:
     try:
         found = client.get_experiment_by_name(experiment)
         if found is None:
-            raise ReportError(f"no evaluation runs for study {study!r}: tracking store {uri} has no experiment "
-                              f"{experiment!r}; run endovo-evaluate for this study first")
-        base = (f"tags.{schema.TAG_STUDY} = '{study}' AND "
-                f"tags.{schema.TAG_RUN_TYPE} = '{schema.RUN_TYPE_EVALUATION}'")
+            raise ReportError(
+                f"no evaluation runs for study {study!r}: tracking store {uri} has no experiment "
+                f"{experiment!r}; run endovo-evaluate for this study first"
+            )
+        base = f"tags.{schema.TAG_STUDY} = '{study}' AND tags.{schema.TAG_RUN_TYPE} = '{schema.RUN_TYPE_EVALUATION}'"
         finished = _search_all(client, found.experiment_id, f"{base} AND attributes.status = 'FINISHED'")
         unfinished = [] if finished else _search_all(client, found.experiment_id, base)
     except MlflowException as exc:
         raise ReportError(f"tracking store {uri}: {exc.message}") from None
     if not finished:
         extra = f" ({len(unfinished)} not FINISHED: failed, killed or still running)" if unfinished else ""
-        raise ReportError(f"no FINISHED evaluation runs for study {study!r} in experiment {experiment!r} of "
-                          f"tracking store {uri}{extra}; run endovo-evaluate for this study first")
+        raise ReportError(
+            f"no FINISHED evaluation runs for study {study!r} in experiment {experiment!r} of "
+            f"tracking store {uri}{extra}; run endovo-evaluate for this study first"
+        )
     return latest_runs(to_method_run(r) for r in finished)
 
 
 # --- metrics.csv ------------------------------------------------------------------------------------------------
+
 
 def _artifact_names(client: MlflowClient, run_id: str, folder: str | None = None) -> set[str]:
     return {a.path for a in client.list_artifacts(run_id, folder)}
@@ -97,8 +113,10 @@ def download_metrics(client: MlflowClient, run: MethodRun, dst: Path) -> pd.Data
     """The run's metrics.csv, checked against the stable schema and the run's method."""
     names = _artifact_names(client, run.run_id)
     if schema.METRICS_CSV not in names:
-        raise ReportError(f"{describe(run)} has no {schema.METRICS_CSV} artifact (it has: "
-                          f"{sorted(names) or 'nothing'}); re-run endovo-evaluate for {run.method}")
+        raise ReportError(
+            f"{describe(run)} has no {schema.METRICS_CSV} artifact (it has: "
+            f"{sorted(names) or 'nothing'}); re-run endovo-evaluate for {run.method}"
+        )
     target = dst / run.run_id
     target.mkdir(parents=True, exist_ok=True)
     local = Path(client.download_artifacts(run.run_id, schema.METRICS_CSV, str(target)))
@@ -127,6 +145,7 @@ def load_frame(client: MlflowClient, runs: Sequence[MethodRun], dst: Path) -> pd
 
 # --- trajectories -----------------------------------------------------------------------------------------------
 
+
 def _download_tum(client: MlflowClient, run_id: str, artifact: str, dst: Path) -> Trajectory:
     """One TUM artifact of a run as a Trajectory."""
     target = dst / run_id / posixpath.dirname(artifact)
@@ -146,14 +165,20 @@ def load_sample(client: MlflowClient, run: MethodRun, sequence: str, dst: Path) 
 
 def _missing_tracks(client: MlflowClient, run: MethodRun, sequences: Sequence[str]) -> dict[str, list[str]]:
     """Per sequence, which of its two TUM artifacts the run lacks (one listing per folder, not per file)."""
-    present = {path for folder in (schema.TRAJECTORIES_DIR, schema.GROUND_TRUTH_DIR)
-               for path in _artifact_names(client, run.run_id, folder)}
-    return {s: [p for p in (schema.trajectory_artifact(s), schema.ground_truth_artifact(s)) if p not in present]
-            for s in sequences}
+    present = {
+        path
+        for folder in (schema.TRAJECTORIES_DIR, schema.GROUND_TRUTH_DIR)
+        for path in _artifact_names(client, run.run_id, folder)
+    }
+    return {
+        s: [p for p in (schema.trajectory_artifact(s), schema.ground_truth_artifact(s)) if p not in present]
+        for s in sequences
+    }
 
 
-def load_samples(client: MlflowClient, runs: Sequence[MethodRun], sequences: Sequence[str],
-                 dst: Path) -> tuple[list[SampleTrack], list[str]]:
+def load_samples(
+    client: MlflowClient, runs: Sequence[MethodRun], sequences: Sequence[str], dst: Path
+) -> tuple[list[SampleTrack], list[str]]:
     """Sample tracks of every run on every sample sequence; what cannot be drawn becomes a note, not a failure."""
     tracks: list[SampleTrack] = []
     notes: list[str] = []
@@ -161,8 +186,10 @@ def load_samples(client: MlflowClient, runs: Sequence[MethodRun], sequences: Seq
         missing = _missing_tracks(client, run, sequences)
         for sequence in sequences:
             if missing[sequence]:
-                notes.append(f"trajectory of {run.label} on {sequence} not drawn: {describe(run)} has no "
-                             f"{', '.join(missing[sequence])} artifact")
+                notes.append(
+                    f"trajectory of {run.label} on {sequence} not drawn: {describe(run)} has no "
+                    f"{', '.join(missing[sequence])} artifact"
+                )
                 continue
             try:
                 tracks.append(load_sample(client, run, sequence, dst))
@@ -172,6 +199,7 @@ def load_samples(client: MlflowClient, runs: Sequence[MethodRun], sequences: Seq
 
 
 # --- what the evaluation logged beside metrics.csv ---------------------------------------------------------------
+
 
 def sequence_errors(client: MlflowClient, run: MethodRun, dst: Path) -> dict[str, str]:
     """Why sequences failed, from the evaluation's sequences.json ({"errors": {sequence: message}}), if logged."""
@@ -194,11 +222,17 @@ def all_sequence_errors(client: MlflowClient, runs: Iterable[MethodRun], dst: Pa
 
 def logged_curves(client: MlflowClient, runs: Iterable[MethodRun]) -> dict[str, dict[str, dict[int, float]]]:
     """The RPE curves each run logged (step = path length in whole mm), by run id and metric key."""
-    return {run.run_id: {key: {m.step: m.value for m in client.get_metric_history(run.run_id, key)}
-                         for key, _ in LOGGED_CURVES.values()} for run in runs}
+    return {
+        run.run_id: {
+            key: {m.step: m.value for m in client.get_metric_history(run.run_id, key)}
+            for key, _ in LOGGED_CURVES.values()
+        }
+        for run in runs
+    }
 
 
 # --- training losses ----------------------------------------------------------------------------------------------
+
 
 def training_history(client: MlflowClient, run: MethodRun) -> tuple[pd.DataFrame | None, str | None]:
     """Per-epoch losses of a learned method's training run, or why there are none."""
@@ -210,11 +244,15 @@ def training_history(client: MlflowClient, run: MethodRun) -> tuple[pd.DataFrame
         histories = {key: client.get_metric_history(run_id, key) for key in LOSS_METRICS}
     except MlflowException:
         return None, f"{run.label}: training run {run_id} is not in the tracking store; loss curve skipped"
-    rows = [(run.method, run.seed or "", run_id, key, int(m.step), float(m.value)) for key, history in histories.items()
-            for m in history]
+    rows = [
+        (run.method, run.seed or "", run_id, key, int(m.step), float(m.value))
+        for key, history in histories.items()
+        for m in history
+    ]
     if not any(row[3] in PLOTTED_LOSSES for row in rows):
-        return None, (f"{run.label}: training run {run_id} logged no {schema.TRAIN_LOSS} or {schema.VAL_LOSS}; "
-                      "loss curve skipped")
+        return None, (
+            f"{run.label}: training run {run_id} logged no {schema.TRAIN_LOSS} or {schema.VAL_LOSS}; loss curve skipped"
+        )
     frame = pd.DataFrame(rows, columns=HISTORY_COLUMNS)
     return frame.sort_values(["metric", "epoch"], kind="mergesort").reset_index(drop=True), None
 
@@ -235,19 +273,25 @@ def training_histories(client: MlflowClient, runs: Sequence[MethodRun]) -> tuple
 
 # --- the report run -----------------------------------------------------------------------------------------------
 
+
 def source_param(run: MethodRun) -> str:
     """The report run's param naming a source run: `source.<method>`, `source.<method>-seed<seed>` per seed
     (MLflow keys cannot hold the label's parentheses)."""
     return f"{schema.PARAM_SOURCE_PREFIX}{run.method}" + (f"-seed{run.seed}" if run.seed else "")
 
 
-def log_report(uri: str, experiment: str, study: str, out_dir: Path, runs: Sequence[MethodRun],
-               lengths: Sequence[float]) -> str:
+def log_report(
+    uri: str, experiment: str, study: str, out_dir: Path, runs: Sequence[MethodRun], lengths: Sequence[float]
+) -> str:
     """The report's files as artifacts of a `report` run in the study's experiment, naming its source runs."""
     profiles = sorted({r.tags.get(schema.TAG_PROFILE, "unknown") for r in runs})
     commits = sorted({r.tags.get(schema.TAG_GIT_COMMIT, "unknown") for r in runs})
-    tags = {schema.TAG_RUN_TYPE: schema.RUN_TYPE_REPORT, schema.TAG_STUDY: study,
-            schema.TAG_PROFILE: ",".join(profiles), schema.TAG_GIT_COMMIT: ",".join(commits)}
+    tags = {
+        schema.TAG_RUN_TYPE: schema.RUN_TYPE_REPORT,
+        schema.TAG_STUDY: study,
+        schema.TAG_PROFILE: ",".join(profiles),
+        schema.TAG_GIT_COMMIT: ",".join(commits),
+    }
     with tracked_run(uri, experiment, schema.RUN_TYPE_REPORT, tags) as active:
         mlflow.log_params({source_param(r): r.run_id for r in runs})
         mlflow.log_param(schema.PARAM_LENGTHS_MM, json.dumps([float(mm) for mm in lengths]))

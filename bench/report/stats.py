@@ -54,8 +54,9 @@ def _verdict(translation_better: bool, rotation_better: bool) -> str:
     return "it does not beat it"
 
 
-def paired_wins(per_sequence: pd.DataFrame, method: str, baseline: str, length_mm: float | None,
-                metric: str = "rpe_t_rmse") -> PairedWins | None:
+def paired_wins(
+    per_sequence: pd.DataFrame, method: str, baseline: str, length_mm: float | None, metric: str = "rpe_t_rmse"
+) -> PairedWins | None:
     """Sequences on which `method`'s translation RPE at the length (or another per-sequence `metric`; length
     None: a metric without length, e.g. ate_rmse) is lower than `baseline`'s, and the one-sided sign test's
     p-value (scipy.stats.binomtest over the untied sequences, H1: the method is lower more often).
@@ -83,34 +84,43 @@ def paired_wins(per_sequence: pd.DataFrame, method: str, baseline: str, length_m
     return PairedWins(wins, ties, len(pairs), p)
 
 
-def compare_pair(a: pd.Series, b: pd.Series, lengths: Sequence[float], reference_mm: float,
-                 per_sequence: pd.DataFrame | None = None) -> Comparison:
+def compare_pair(
+    a: pd.Series, b: pd.Series, lengths: Sequence[float], reference_mm: float, per_sequence: pd.DataFrame | None = None
+) -> Comparison:
     """One sentence comparing method a with baseline b at the evaluated length nearest the reference.
 
     Without `per_sequence` (the methods' metrics.csv rows) a lower mean translation RPE counts as beating the
     baseline; with it, the method must also be lower on significantly more test sequences (`paired_wins`)."""
     length = _comparison_length(a, b, lengths, reference_mm)
     if length is None:
-        return Comparison(f"{a['method']} vs {b['method']}: no path length at which both have RPE values.", False,
-                          None)
+        return Comparison(f"{a['method']} vs {b['method']}: no path length at which both have RPE values.", False, None)
     t_a, t_b = float(a[curve_column("rpe_t_rmse", length)]), float(b[curve_column("rpe_t_rmse", length)])
     r_a, r_b = float(a[curve_column("rpe_r_rmse", length)]), float(b[curve_column("rpe_r_rmse", length)])
-    both = [mm for mm in lengths if finite(a.get(curve_column("rpe_t_rmse", mm)))
-            and finite(b.get(curve_column("rpe_t_rmse", mm)))]
+    both = [
+        mm
+        for mm in lengths
+        if finite(a.get(curve_column("rpe_t_rmse", mm))) and finite(b.get(curve_column("rpe_t_rmse", mm)))
+    ]
     wins = sum(float(a[curve_column("rpe_t_rmse", mm)]) < float(b[curve_column("rpe_t_rmse", mm)]) for mm in both)
     paired = paired_wins(per_sequence, str(a["method"]), str(b["method"]), length) if per_sequence is not None else None
     significant = paired is None or paired.p_value < SIGNIFICANCE
     beats = t_a < t_b and significant
-    sentences = [f"{a['method']}'s RPE at {length:g} mm is {t_a:.2f} mm / {r_a:.2f} deg vs {t_b:.2f} mm / "
-                 f"{r_b:.2f} deg for {b['method']}: {_verdict(beats, r_a < r_b)}."]
+    sentences = [
+        f"{a['method']}'s RPE at {length:g} mm is {t_a:.2f} mm / {r_a:.2f} deg vs {t_b:.2f} mm / "
+        f"{r_b:.2f} deg for {b['method']}: {_verdict(beats, r_a < r_b)}."
+    ]
     if paired is not None:
         tied = f" ({paired.ties} tied)" if paired.ties else ""
         spread = "" if significant else f", not significant at {SIGNIFICANCE:g}"
-        sentences.append(f"Translation RPE lower on {paired.wins} of the {paired.sequences} test sequences{tied} "
-                         f"(one-sided sign test p = {paired.p_value:.2g}{spread})"
-                         + ("; a lower mean alone is not a win." if t_a < t_b and not significant else "."))
-    sentences.append(f"Translation RPE lower at {wins} of the {len(both)} lengths both have; ATE RMSE "
-                     f"{format_value(a['ate_rmse_mm'])} vs {format_value(b['ate_rmse_mm'])} mm.")
+        sentences.append(
+            f"Translation RPE lower on {paired.wins} of the {paired.sequences} test sequences{tied} "
+            f"(one-sided sign test p = {paired.p_value:.2g}{spread})"
+            + ("; a lower mean alone is not a win." if t_a < t_b and not significant else ".")
+        )
+    sentences.append(
+        f"Translation RPE lower at {wins} of the {len(both)} lengths both have; ATE RMSE "
+        f"{format_value(a['ate_rmse_mm'])} vs {format_value(b['ate_rmse_mm'])} mm."
+    )
     text = " ".join(sentences)
     if a["alignment"] != b["alignment"]:
         text += f" (Alignment differs: {a['alignment']} vs {b['alignment']}.)"
@@ -129,21 +139,28 @@ def _verdict_line(method: str, comparisons: Sequence[tuple[str, Comparison]]) ->
     return f"Verdict: {method} does not beat {', '.join(unbeaten)} in translation RPE{at}{also}."
 
 
-def comparison_lines(summary: pd.DataFrame, lengths: Sequence[float], reference_mm: float,
-                     per_sequence: pd.DataFrame | None = None) -> list[str]:
+def comparison_lines(
+    summary: pd.DataFrame, lengths: Sequence[float], reference_mm: float, per_sequence: pd.DataFrame | None = None
+) -> list[str]:
     """Every learned (and SLAM) method measured against each trivial baseline, with a verdict (`compare_pair`)."""
     baselines = [row for _, row in summary.iterrows() if row["method"] in TRIVIAL_METHODS or row["kind"] == "trivial"]
-    contenders = [row for _, row in summary.iterrows() if row["kind"] in ("learned", *TRADITIONAL_KINDS)
-                  and row["method"] not in TRIVIAL_METHODS]
+    contenders = [
+        row
+        for _, row in summary.iterrows()
+        if row["kind"] in ("learned", *TRADITIONAL_KINDS) and row["method"] not in TRIVIAL_METHODS
+    ]
     if not baselines:
-        return ["No trivial baseline (zero_motion, constant_velocity) is in this study, so whether learning "
-                "happened cannot be judged from this report."]
+        return [
+            "No trivial baseline (zero_motion, constant_velocity) is in this study, so whether learning "
+            "happened cannot be judged from this report."
+        ]
     if not contenders:
         return ["No learned or SLAM method is in this study; only the trivial baselines were evaluated."]
     lines = []
     for row in contenders:
-        comparisons = [(base["method"], compare_pair(row, base, lengths, reference_mm, per_sequence))
-                       for base in baselines]
+        comparisons = [
+            (base["method"], compare_pair(row, base, lengths, reference_mm, per_sequence)) for base in baselines
+        ]
         lines += [c.text for _, c in comparisons] + [_verdict_line(row["method"], comparisons)]
     return lines
 
@@ -159,8 +176,8 @@ class EntryVerdict:
 
     label: str
     seed: str
-    beats_rpe: bool          # every trivial baseline, translation RPE (mean and sign test)
-    beats_ate: bool          # every trivial baseline, ATE without alignment (mean and sign test)
+    beats_rpe: bool  # every trivial baseline, translation RPE (mean and sign test)
+    beats_ate: bool  # every trivial baseline, ATE without alignment (mean and sign test)
     sim3_below: bool | None  # Sim(3) ATE below constant_velocity's; None when either has none
 
 
@@ -177,8 +194,12 @@ def compare_ate(method: str, baseline: str, ate: pd.DataFrame, per_sequence: pd.
     mean_a, mean_b = _ate(ate, method, "none"), _ate(ate, baseline, "none")
     if not (finite(mean_a) and finite(mean_b)):
         lacking = [name for name, x in ((method, mean_a), (baseline, mean_b)) if not finite(x)]
-        return Comparison(f"{method} vs {baseline}: no ATE without alignment for {' and '.join(lacking)} "
-                          "(alignment none not evaluated).", False, None)
+        return Comparison(
+            f"{method} vs {baseline}: no ATE without alignment for {' and '.join(lacking)} "
+            "(alignment none not evaluated).",
+            False,
+            None,
+        )
     paired = paired_wins(per_sequence[per_sequence["alignment"] == "none"], method, baseline, None, "ate_rmse")
     significant = paired is not None and paired.p_value < SIGNIFICANCE
     beats = mean_a < mean_b and significant
@@ -187,10 +208,16 @@ def compare_ate(method: str, baseline: str, ate: pd.DataFrame, per_sequence: pd.
     else:
         tied = f" ({paired.ties} tied)" if paired.ties else ""
         spread = "" if significant else f", not significant at {SIGNIFICANCE:g}"
-        counted = (f"lower on {paired.wins} of the {paired.sequences} test sequences{tied} (one-sided sign test "
-                   f"p = {paired.p_value:.2g}{spread})")
-    return Comparison(f"{method}'s ATE without alignment is {mean_a:.2f} vs {mean_b:.2f} mm for {baseline}, "
-                      f"{counted}: it {'beats' if beats else 'does not beat'} it in unaligned ATE.", beats, None)
+        counted = (
+            f"lower on {paired.wins} of the {paired.sequences} test sequences{tied} (one-sided sign test "
+            f"p = {paired.p_value:.2g}{spread})"
+        )
+    return Comparison(
+        f"{method}'s ATE without alignment is {mean_a:.2f} vs {mean_b:.2f} mm for {baseline}, "
+        f"{counted}: it {'beats' if beats else 'does not beat'} it in unaligned ATE.",
+        beats,
+        None,
+    )
 
 
 def _ate_verdict_line(method: str, comparisons: Sequence[tuple[str, Comparison]]) -> str:
@@ -210,16 +237,23 @@ def sim3_line(method: str, ate: pd.DataFrame) -> tuple[str, bool | None]:
     ours, theirs = _ate(ate, method, "sim3"), _ate(ate, base, "sim3")
     if not (finite(ours) and finite(theirs)):
         lacking = [name for name, x in ((method, ours), (base, theirs)) if not finite(x)]
-        return (f"Sim(3) ATE: {' and '.join(lacking)} {'have' if len(lacking) > 1 else 'has'} no Sim(3)-aligned "
-                f"ATE (add sim3 to the evaluation's also_align), so {method} is not compared with {base} after "
-                "alignment.", None)
+        return (
+            f"Sim(3) ATE: {' and '.join(lacking)} {'have' if len(lacking) > 1 else 'has'} no Sim(3)-aligned "
+            f"ATE (add sim3 to the evaluation's also_align), so {method} is not compared with {base} after "
+            "alignment.",
+            None,
+        )
     below = ours < theirs
-    return (f"Sim(3)-aligned ATE (mean over the test sequences): {method} {ours:.2f} mm vs {theirs:.2f} mm for "
-            f"{base}: {'below' if below else 'not below'} it.", below)
+    return (
+        f"Sim(3)-aligned ATE (mean over the test sequences): {method} {ours:.2f} mm vs {theirs:.2f} mm for "
+        f"{base}: {'below' if below else 'not below'} it.",
+        below,
+    )
 
 
 def _across_seeds(method: str, verdicts: Sequence[EntryVerdict]) -> str:
     """One sentence counting the seeds on which the method beats the baselines."""
+
     def count(hits: list[str], of: int, unit: str = "") -> str:
         which = f" (seed{'s' if len(hits) > 1 else ''} {', '.join(hits)})" if 0 < len(hits) < of else ""
         return f"{len(hits)} of {of}{unit}{which}"
@@ -227,17 +261,24 @@ def _across_seeds(method: str, verdicts: Sequence[EntryVerdict]) -> str:
     seeds = ", ".join(v.seed for v in verdicts)
     n = len(verdicts)
     sim3 = [v for v in verdicts if v.sim3_below is not None]
-    text = (f"Across its {n} training seeds ({seeds}): {method} beats every trivial baseline in translation RPE "
-            f"on {count([v.seed for v in verdicts if v.beats_rpe], n, ' seeds')} and in ATE without alignment on "
-            f"{count([v.seed for v in verdicts if v.beats_ate], n)}")
+    text = (
+        f"Across its {n} training seeds ({seeds}): {method} beats every trivial baseline in translation RPE "
+        f"on {count([v.seed for v in verdicts if v.beats_rpe], n, ' seeds')} and in ATE without alignment on "
+        f"{count([v.seed for v in verdicts if v.beats_ate], n)}"
+    )
     if sim3:
         text += f"; its Sim(3) ATE is below {SIM3_BASELINE}'s on {count([v.seed for v in sim3 if v.sim3_below], n)}"
     return text + "."
 
 
-def comparison_blocks(summary: pd.DataFrame, lengths: Sequence[float], reference_mm: float,
-                      primary: pd.DataFrame, frame: pd.DataFrame,
-                      ate: pd.DataFrame) -> list[tuple[str | None, list[str]]]:
+def comparison_blocks(
+    summary: pd.DataFrame,
+    lengths: Sequence[float],
+    reference_mm: float,
+    primary: pd.DataFrame,
+    frame: pd.DataFrame,
+    ate: pd.DataFrame,
+) -> list[tuple[str | None, list[str]]]:
     """The comparison section, one (heading, lines) block per method: for each of its seeds (or its single
     run) the translation-RPE comparisons with each trivial baseline and their verdict (`compare_pair` with the
     sign test on `primary`, the rows under each method's own alignment), the same for ATE without alignment
@@ -245,8 +286,11 @@ def comparison_blocks(summary: pd.DataFrame, lengths: Sequence[float], reference
     a method with several seeds, first a line counting the seeds. A single (None, [message]) block when there
     is no baseline or nothing to compare with it."""
     baselines = [row for _, row in summary.iterrows() if row["method"] in TRIVIAL_METHODS or row["kind"] == "trivial"]
-    contenders = [row for _, row in summary.iterrows() if row["kind"] in ("learned", *TRADITIONAL_KINDS)
-                  and row["method"] not in TRIVIAL_METHODS]
+    contenders = [
+        row
+        for _, row in summary.iterrows()
+        if row["kind"] in ("learned", *TRADITIONAL_KINDS) and row["method"] not in TRIVIAL_METHODS
+    ]
     if not baselines or not contenders:
         return [(None, comparison_lines(summary, lengths, reference_mm, primary))]
     groups: dict[str, list[pd.Series]] = {}
@@ -265,12 +309,21 @@ def comparison_blocks(summary: pd.DataFrame, lengths: Sequence[float], reference
                 block += [c.text for _, c in ates] + [_ate_verdict_line(label, ates)]
             else:
                 ates = []
-                block.append(f"ATE without alignment: not evaluated for {label} (scored under "
-                             f"{row['alignment']}), so no verdict on it.")
+                block.append(
+                    f"ATE without alignment: not evaluated for {label} (scored under "
+                    f"{row['alignment']}), so no verdict on it."
+                )
             sim3, below = sim3_line(label, ate)
             block.append(sim3)
-            verdicts.append(EntryVerdict(label, str(row.get("seed") or ""), all(c.beats for _, c in rpe),
-                                         bool(ates) and all(c.beats for _, c in ates), below))
+            verdicts.append(
+                EntryVerdict(
+                    label,
+                    str(row.get("seed") or ""),
+                    all(c.beats for _, c in rpe),
+                    bool(ates) and all(c.beats for _, c in ates),
+                    below,
+                )
+            )
         seeded = len(rows) > 1 and all(v.seed for v in verdicts)
         if seeded:
             block.insert(0, _across_seeds(method, verdicts))

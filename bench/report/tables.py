@@ -33,11 +33,16 @@ from endovo.evaluate import FRAME_COLUMNS, error_vs_length
 REPORT_COLUMNS = (FRAME_COLUMNS[0], "seed", *FRAME_COLUMNS[1:])
 SORT_COLUMNS = ["method", "seed", "sequence", "alignment", "metric", "length_mm"]
 # summary column -> the logged MLflow metric it must agree with
-LOGGED_SCALARS = {"ate_rmse_mm": schema.EVAL_ATE_RMSE_MM, "coverage": schema.EVAL_COVERAGE,
-                  "time_per_frame_ms": schema.EVAL_TIME_PER_FRAME_MS}
+LOGGED_SCALARS = {
+    "ate_rmse_mm": schema.EVAL_ATE_RMSE_MM,
+    "coverage": schema.EVAL_COVERAGE,
+    "time_per_frame_ms": schema.EVAL_TIME_PER_FRAME_MS,
+}
 # curve metric of metrics.csv -> (the logged MLflow curve, the summary column prefix)
-LOGGED_CURVES = {"rpe_t_rmse": (schema.EVAL_RPE_T_RMSE_MM, "rpe_t_rmse_mm"),
-                 "rpe_r_rmse": (schema.EVAL_RPE_R_RMSE_DEG, "rpe_r_rmse_deg")}
+LOGGED_CURVES = {
+    "rpe_t_rmse": (schema.EVAL_RPE_T_RMSE_MM, "rpe_t_rmse_mm"),
+    "rpe_r_rmse": (schema.EVAL_RPE_R_RMSE_DEG, "rpe_r_rmse_deg"),
+}
 
 
 def _float(text: str) -> float:
@@ -64,8 +69,7 @@ def primary_rows(frame: pd.DataFrame, runs: Sequence[MethodRun]) -> pd.DataFrame
         rows = frame[frame["method"] == run.label]
         scored = sorted(rows["alignment"].unique())
         if run.alignment not in scored:
-            raise ReportError(f"{describe(run)}: tag alignment={run.alignment} but its metrics.csv has only "
-                              f"{scored}")
+            raise ReportError(f"{describe(run)}: tag alignment={run.alignment} but its metrics.csv has only {scored}")
         parts.append(rows[rows["alignment"] == run.alignment])
     return pd.concat(parts, ignore_index=True)
 
@@ -99,8 +103,9 @@ def select_lengths(frame: pd.DataFrame, lengths_mm: Sequence[float] | None) -> l
     wanted = [float(x) for x in lengths_mm]
     unknown = [x for x in wanted if not any(math.isclose(x, a) for a in available)]
     if unknown:
-        raise ReportError(f"config key lengths_mm: {unknown} mm were not evaluated; the runs have "
-                          f"{[f'{a:g}' for a in available]} mm")
+        raise ReportError(
+            f"config key lengths_mm: {unknown} mm were not evaluated; the runs have {[f'{a:g}' for a in available]} mm"
+        )
     return sorted(wanted)
 
 
@@ -147,15 +152,27 @@ def summary_table(frame: pd.DataFrame, runs: Sequence[MethodRun], lengths: Seque
     rows = []
     for run in runs:
         numbers = table.loc[run.label].to_dict() if run.label in table.index else {}
-        rows.append({"method": run.label, "kind": run.kind, "alignment": run.alignment, **numbers,
-                     "failed": int(failed.get(run.label, 0)), "base_method": run.method, "seed": run.seed or ""})
+        rows.append(
+            {
+                "method": run.label,
+                "kind": run.kind,
+                "alignment": run.alignment,
+                **numbers,
+                "failed": int(failed.get(run.label, 0)),
+                "base_method": run.method,
+                "seed": run.seed or "",
+            }
+        )
     return pd.DataFrame(rows).astype({"sequences": "int64", "failed": "int64"})
 
 
 def metric_columns(lengths: Sequence[float]) -> list[str]:
     """The summary columns averaged over seeds: ATE, RPE at each length, coverage, time per frame."""
-    return (["ate_rmse_mm"] + [curve_column(m, mm) for m in LOGGED_CURVES for mm in lengths]
-            + ["coverage", "time_per_frame_ms"])
+    return (
+        ["ate_rmse_mm"]
+        + [curve_column(m, mm) for m in LOGGED_CURVES for mm in lengths]
+        + ["coverage", "time_per_frame_ms"]
+    )
 
 
 def seed_statistics(table: pd.DataFrame, runs: Sequence[MethodRun], columns: Sequence[str]) -> pd.DataFrame:
@@ -165,8 +182,13 @@ def seed_statistics(table: pd.DataFrame, runs: Sequence[MethodRun], columns: Seq
     rows = []
     for method, group in multi_seed(runs).items():
         part = table.reindex([r.label for r in group])
-        row: dict[str, object] = {"method": method, "kind": group[0].kind, "alignment": group[0].alignment,
-                                  "seeds": len(group), "seed_list": ", ".join(str(r.seed) for r in group)}
+        row: dict[str, object] = {
+            "method": method,
+            "kind": group[0].kind,
+            "alignment": group[0].alignment,
+            "seeds": len(group),
+            "seed_list": ", ".join(str(r.seed) for r in group),
+        }
         for column in columns:
             values = part[column].astype(float) if column in part else pd.Series(dtype=float)
             row[column] = float(values.mean()) if values.notna().any() else math.nan
@@ -179,8 +201,9 @@ def ate_by_alignment(frame: pd.DataFrame, runs: Sequence[MethodRun]) -> pd.DataF
     """Mean ATE RMSE of each method under every alignment its metrics.csv holds (rows: methods, columns: none,
     se3, sim3), so that learned and SLAM methods can also be compared on equal terms."""
     ate = frame[frame["metric"] == "ate_rmse"].groupby(["method", "alignment"])["value"].mean().unstack("alignment")
-    columns = [a for a in ("none", "se3", "sim3") if a in ate.columns] + sorted(set(ate.columns) - {"none", "se3",
-                                                                                                  "sim3"})
+    columns = [a for a in ("none", "se3", "sim3") if a in ate.columns] + sorted(
+        set(ate.columns) - {"none", "se3", "sim3"}
+    )
     return ate.reindex(index=[r.label for r in runs], columns=columns)
 
 
@@ -196,8 +219,9 @@ def class_table(frame: pd.DataFrame, runs: Sequence[MethodRun], lengths: Sequenc
     table = _scalar_means(classed, keys).join(_curve_columns(curves, keys, lengths)).reset_index()
     order = {run.label: run_sort_key(run) for run in runs}
     unknown = ((9, 9, ""), (0, 0.0, ""))
-    table["_order"] = [(order.get(m, unknown), class_rank(c)) for m, c in zip(table["method"],
-                                                                          table["trajectory_class"])]
+    table["_order"] = [
+        (order.get(m, unknown), class_rank(c)) for m, c in zip(table["method"], table["trajectory_class"])
+    ]
     return table.sort_values("_order").drop(columns="_order").reset_index(drop=True)
 
 

@@ -91,7 +91,8 @@ def _as_widths(widths: Sequence[Sequence[int]]) -> tuple[InceptionWidths, ...]:
         w = tuple(int(c) for c in w)
         if len(w) != 6:
             raise ValueError(
-                f"inception_widths[{i}] must have 6 entries (ch1x1, ch3x3red, ch3x3, ch5x5red, ch5x5, pool_proj), got {w}"
+                f"inception_widths[{i}] must have 6 entries (ch1x1, ch3x3red, ch3x3, ch5x5red, ch5x5, pool_proj), "
+                f"got {w}"
             )
         out.append(w)
     if len(out) != 3:
@@ -123,7 +124,9 @@ class EndoVOEncoder(nn.Module):
         widths = _as_widths(inception_widths)
         pool_after = {int(i) for i in pool_after}
         if not pool_after <= {0, 1}:
-            raise ValueError(f"pool_after may name inception 0 and/or 1 (a pool between modules), got {sorted(pool_after)}")
+            raise ValueError(
+                f"pool_after may name inception 0 and/or 1 (a pool between modules), got {sorted(pool_after)}"
+            )
         self.stem = nn.Sequential(
             ConvBNReLU(in_channels, stem_channels[0], 7, stride=2),
             nn.MaxPool2d(kernel_size=3, stride=2, padding=1),
@@ -140,7 +143,9 @@ class EndoVOEncoder(nn.Module):
                 layers.append(nn.MaxPool2d(kernel_size=3, stride=2, padding=1))
         self.inceptions = nn.Sequential(*layers)
         if int(spatial_grid) < 1 or int(feature_channels) < 1:
-            raise ValueError(f"spatial_grid and feature_channels must be positive, got {spatial_grid}, {feature_channels}")
+            raise ValueError(
+                f"spatial_grid and feature_channels must be positive, got {spatial_grid}, {feature_channels}"
+            )
         grid = int(spatial_grid)
         self.reduce = ConvBNReLU(channels, int(feature_channels), 1) if grid > 1 else nn.Identity()
         self.pool = nn.AdaptiveAvgPool2d(grid)
@@ -185,7 +190,9 @@ class EndoVO(nn.Module):
             raise ValueError(f"lstm_layers must be a positive integer, got {lstm_layers!r}")
         if not 0.0 <= float(dropout) < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {dropout!r}")
-        self.encoder = EndoVOEncoder(in_channels, stem_channels, inception_widths, pool_after, spatial_grid, feature_channels)
+        self.encoder = EndoVOEncoder(
+            in_channels, stem_channels, inception_widths, pool_after, spatial_grid, feature_channels
+        )
         self.lstm = nn.LSTM(
             input_size=self.encoder.feature_dim,
             hidden_size=int(lstm_hidden),
@@ -224,7 +231,9 @@ class EndoVO(nn.Module):
     def step(self, pair: torch.Tensor, state: LSTMState | None = None) -> tuple[torch.Tensor, LSTMState]:
         """One time step: (B, 8, H, W) pair -> ((B, 7) pose, new state)."""
         if pair.dim() != 4:
-            raise ValueError(f"EndoVO.step expects a pair of shape (B, {self.in_channels}, H, W), got {tuple(pair.shape)}")
+            raise ValueError(
+                f"EndoVO.step expects a pair of shape (B, {self.in_channels}, H, W), got {tuple(pair.shape)}"
+            )
         poses, state = self.forward(pair.unsqueeze(1), state)
         return poses[:, 0], state
 
@@ -269,7 +278,9 @@ class StreamingEndoVO:
         single = frame.dim() == 3
         batch = frame.unsqueeze(0) if single else frame
         if batch.dim() != 4 or batch.shape[1] != FRAME_CHANNELS:
-            raise ValueError(f"StreamingEndoVO.feed expects a frame (4, H, W) or (B, 4, H, W), got {tuple(frame.shape)}")
+            raise ValueError(
+                f"StreamingEndoVO.feed expects a frame (4, H, W) or (B, 4, H, W), got {tuple(frame.shape)}"
+            )
         batch = batch.to(device=self._device, dtype=self._dtype)
         if self._previous is not None and self._previous.shape != batch.shape:
             raise ValueError(

@@ -28,9 +28,7 @@ def canonicalize_quaternion(q: torch.Tensor) -> torch.Tensor:
     return torch.where(q[..., 3:4] < 0, -q, q)
 
 
-def pose_loss(
-    pred: torch.Tensor, target: torch.Tensor, beta: float
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def pose_loss(pred: torch.Tensor, target: torch.Tensor, beta: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(total, loss_t, loss_q) for (..., 7) poses [tx, ty, tz, qx, qy, qz, qw].
 
     loss_t = mean ||t_hat - t||_2, loss_q = mean ||canon(q_hat / |q_hat|) - canon(q)||_2, total = loss_t +
@@ -39,7 +37,8 @@ def pose_loss(
     """
     if pred.shape != target.shape or pred.shape[-1] != 7:
         raise ValueError(
-            f"pose_loss expects pred and target of the same shape (..., 7), got {tuple(pred.shape)} and {tuple(target.shape)}"
+            f"pose_loss expects pred and target of the same shape (..., 7), got {tuple(pred.shape)} and "
+            f"{tuple(target.shape)}"
         )
     if not math.isfinite(float(beta)) or beta < 0:
         raise ValueError(f"pose_loss: beta must be a finite non-negative number, got {beta!r}")
@@ -59,8 +58,10 @@ def window_loss(
     The per-pair loss does not see errors that add up (a small bias in every pair); this term does, since
     that sum is what a trajectory drifts by. The predicted quaternions are normalised before chaining."""
     if pred.shape != target.shape or pred.dim() < 2 or pred.shape[-1] != 7:
-        raise ValueError(f"window_loss expects pred and target windows (..., S, 7) of one shape, got "
-                         f"{tuple(pred.shape)} and {tuple(target.shape)}")
+        raise ValueError(
+            f"window_loss expects pred and target windows (..., S, 7) of one shape, got "
+            f"{tuple(pred.shape)} and {tuple(target.shape)}"
+        )
     unit = torch.cat([pred[..., :3], normalize_quaternion(pred[..., 3:])], dim=-1)
     return pose_loss(chain_poses(unit), chain_poses(target), beta)
 

@@ -10,7 +10,8 @@ outputs realEndoVO learns translation and rotation; with the plain layer it lear
 translation stays at the mean motion's. Predicting standardised values (z-scores of each pose component over
 the training set) puts every output on a unit scale, the usual target normalisation of pose regressors.
 `offset` and `scale` are buffers (saved in every checkpoint, never trained), set once from the training split
-by `set_target_statistics`, like the preprocessing's RGB-D mean; they are never computed from test data. The defaults (offset = identity pose, scale = 1) are the plain linear regressor.
+by `set_target_statistics`, like the preprocessing's RGB-D mean; they are never computed from test data. The
+defaults (offset = identity pose, scale = 1) are the plain linear regressor.
 """
 
 from __future__ import annotations
@@ -49,7 +50,9 @@ class PoseHead(nn.Module):
         offset = torch.as_tensor(offset, dtype=self.offset.dtype).reshape(-1)
         scale = torch.as_tensor(scale, dtype=self.scale.dtype).reshape(-1)
         if offset.numel() != POSE_SIZE or scale.numel() != POSE_SIZE:
-            raise ValueError(f"target statistics must have {POSE_SIZE} components, got {offset.numel()} and {scale.numel()}")
+            raise ValueError(
+                f"target statistics must have {POSE_SIZE} components, got {offset.numel()} and {scale.numel()}"
+            )
         if not (torch.isfinite(offset).all() and torch.isfinite(scale).all()):
             raise ValueError("target statistics must be finite")
         self.offset.copy_(offset)

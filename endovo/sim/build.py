@@ -10,16 +10,17 @@ from __future__ import annotations
 
 import hashlib
 import json
+import multiprocessing
 import os
 import shutil
 import time
 from collections import defaultdict
-from concurrent.futures import ProcessPoolExecutor, wait, FIRST_COMPLETED
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from functools import lru_cache
-import multiprocessing
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import cv2
 
@@ -132,7 +133,12 @@ def remove_stale(data_root: Path, specs: list[SequenceSpec]) -> list[str]:
             continue
         for split_dir in (d for d in dataset_dir.iterdir() if d.is_dir() and d.name in SPLIT_FOLDERS):
             for child in split_dir.iterdir():
-                if child.is_dir() and not child.name.startswith(".") and child not in planned and (child / "meta.json").is_file():
+                if (
+                    child.is_dir()
+                    and not child.name.startswith(".")
+                    and child not in planned
+                    and (child / "meta.json").is_file()
+                ):
                     shutil.rmtree(child)
                     removed.append(str(child))
     return removed
@@ -149,7 +155,12 @@ def write_indexes(data_root: Path, specs: list[SequenceSpec]) -> list[Path]:
         for spec in sorted(members, key=lambda s: (s.split, s.name)):
             meta = read_meta(sequence_path(data_root, spec)) or {}
             entries.append(
-                {"split": spec.split, "name": spec.name, "frames": spec.num_frames, "content_digest": meta.get("content_digest")}
+                {
+                    "split": spec.split,
+                    "name": spec.name,
+                    "frames": spec.num_frames,
+                    "content_digest": meta.get("content_digest"),
+                }
             )
         digest = hashlib.sha256(json.dumps(entries, sort_keys=True).encode()).hexdigest()
         index = {"dataset": dataset, "digest": digest, "sequences": entries}
@@ -179,7 +190,9 @@ def build_datasets(
     names = [(s.dataset, s.split, s.name) for s in specs]
     if len(set(names)) != len(names):
         raise ValueError("two sequence specifications map to the same folder")
-    report = BuildReport(removed_partials=remove_partials(data_root, specs), removed_stale=remove_stale(data_root, specs))
+    report = BuildReport(
+        removed_partials=remove_partials(data_root, specs), removed_stale=remove_stale(data_root, specs)
+    )
     todo = []
     for spec in specs:
         if is_complete(sequence_path(data_root, spec), spec.spec_hash()):
@@ -194,6 +207,7 @@ def build_datasets(
     done_frames = 0
     if workers <= 1 or len(todo) <= 1:
         for i, spec in enumerate(todo):
+
             def on_frame(index: int, base=done_frames) -> None:
                 notify("frames", base + index + 1, total_frames)
 
@@ -206,7 +220,10 @@ def build_datasets(
         # cv2.setNumThreads(1) then waits forever once the parent has used OpenCV (tests, notebooks, a
         # previous in-process build)
         context = multiprocessing.get_context("spawn")
-        with context.Manager() as manager, ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=context) as pool:
+        with (
+            context.Manager() as manager,
+            ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=context) as pool,
+        ):
             queue = manager.Queue()
             pending = {pool.submit(generate_sequences, task, str(data_root), queue) for task in tasks}
             while pending:

@@ -54,7 +54,9 @@ class Domain:
         if any(a <= 0 for a in self.axes_m) or len(self.axes_m) != 3:
             raise ValueError(f"domain {self.name}: axes_m must be three positive lengths, got {self.axes_m}")
         if not 0 <= self.deformation_amplitude < 0.1:
-            raise ValueError(f"domain {self.name}: deformation_amplitude must be in [0, 0.1) (a fraction of the radius)")
+            raise ValueError(
+                f"domain {self.name}: deformation_amplitude must be in [0, 0.1) (a fraction of the radius)"
+            )
         if self.jpeg_quality is not None and not 1 <= self.jpeg_quality <= 100:
             raise ValueError(f"domain {self.name}: jpeg_quality must be null or in 1..100")
         if self.blur_samples < 1:

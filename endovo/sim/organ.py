@@ -113,7 +113,9 @@ class RadiusField:
         around = np.arctan2(u[..., 2], u[..., 1])
         phase = self.fold_count * around + self.fold_phase + d.fold_meander_rad * self.meander_noise(u)
         ridge = ((1.0 + np.cos(phase)) / 2.0) ** d.fold_sharpness
-        envelope = smoothstep(0.15, 0.6, np.hypot(u[..., 1], u[..., 2])) * (0.55 + 0.45 * np.tanh(self.envelope_noise(u)))
+        envelope = smoothstep(0.15, 0.6, np.hypot(u[..., 1], u[..., 2])) * (
+            0.55 + 0.45 * np.tanh(self.envelope_noise(u))
+        )
         return radius - d.fold_amplitude_m * envelope * ridge
 
 
@@ -196,7 +198,9 @@ def make_organ(domain: Domain, seed: int, texture_width: int = 1024) -> Organ:
         values = mode(geo_dirs)
         mode_grad = _geometry_gradient(mode, values, geo_dirs)
         modes.append(
-            np.concatenate([(radius * values)[..., None], grad * values[..., None] + radius[..., None] * mode_grad], axis=-1)
+            np.concatenate(
+                [(radius * values)[..., None], grad * values[..., None] + radius[..., None] * mode_grad], axis=-1
+            )
         )
 
     slope = np.linalg.norm(grad, axis=-1) / radius
@@ -214,7 +218,9 @@ def make_organ(domain: Domain, seed: int, texture_width: int = 1024) -> Organ:
     )
 
 
-def _tissue_maps(domain: Domain, rng: np.random.Generator, width: int, field: RadiusField) -> tuple[np.ndarray, np.ndarray]:
+def _tissue_maps(
+    domain: Domain, rng: np.random.Generator, width: int, field: RadiusField
+) -> tuple[np.ndarray, np.ndarray]:
     """Albedo, wetness and fine relief of the mucosa on a lat-long grid of the given width."""
     if width < 64 or width % 2:
         raise ValueError(f"texture_width must be an even number >= 64, got {width}")
@@ -231,10 +237,13 @@ def _tissue_maps(domain: Domain, rng: np.random.Generator, width: int, field: Ra
     mix = (domain.color_variation * smoothstep(-1.5, 1.5, colour))[..., None]
     albedo = base * (1 - mix) + secondary * mix
     albedo = albedo * (1.0 + domain.mottling * np.tanh(mottle / 1.5))[..., None]
-    vessel = np.maximum(
-        np.exp(-((vessels_coarse / domain.vessel_width) ** 2)),
-        0.6 * np.exp(-((vessels_fine / (0.7 * domain.vessel_width)) ** 2)),
-    )[..., None] * domain.vessel_contrast
+    vessel = (
+        np.maximum(
+            np.exp(-((vessels_coarse / domain.vessel_width) ** 2)),
+            0.6 * np.exp(-((vessels_fine / (0.7 * domain.vessel_width)) ** 2)),
+        )[..., None]
+        * domain.vessel_contrast
+    )
     albedo = albedo * (1 - vessel) + np.asarray(domain.vessel_color) * vessel
     wetness = 1.0 - domain.wetness_patchiness * smoothstep(-0.6, 0.6, wet)
     appearance = np.concatenate([np.clip(albedo, 0.0, 1.0), wetness[..., None]], axis=-1)

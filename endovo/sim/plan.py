@@ -69,9 +69,14 @@ def plan_dataset(
     """All sequence specifications of one dataset, in a stable order."""
     if not cameras or not classes:
         raise ValueError(f"dataset {plan.name}: needs at least one camera and one trajectory class")
-    per_class = [plan.frames_per_pair // len(classes) + (1 if i < plan.frames_per_pair % len(classes) else 0) for i in range(len(classes))]
+    per_class = [
+        plan.frames_per_pair // len(classes) + (1 if i < plan.frames_per_pair % len(classes) else 0)
+        for i in range(len(classes))
+    ]
     if min(per_class) < 2:
-        raise ValueError(f"dataset {plan.name}: frames_per_pair={plan.frames_per_pair} leaves fewer than 2 frames per class")
+        raise ValueError(
+            f"dataset {plan.name}: frames_per_pair={plan.frames_per_pair} leaves fewer than 2 frames per class"
+        )
     specs: list[SequenceSpec] = []
     organ_index = 0
     for split in SPLITS:
@@ -85,7 +90,8 @@ def plan_dataset(
             n_classes = len(classes)
             camera_names = list(cameras)
             val_slots = {
-                ((organ_index + j) % len(camera_names)) * n_classes + (organ_index + j) % n_classes for j in range(n_val)
+                ((organ_index + j) % len(camera_names)) * n_classes + (organ_index + j) % n_classes
+                for j in range(n_val)
             }
             organ_seed = derive_seed(seed, plan.domain.name, "organ", organ_index)
             for slot, (cam_name, cls_i) in enumerate(pairs):

@@ -8,7 +8,7 @@ noise, tone-maps, quantises and optionally JPEG-compresses.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import cv2
 import numpy as np
@@ -29,8 +29,13 @@ class _Rays:
         self.cx, self.cy, self.cz = (np.float32(c) for c in centre)
         self.x, self.y, self.z = x, y, z
 
-    def subset(self, index: tuple[np.ndarray, ...]) -> "_Rays":
-        return _Rays(np.array([self.cx, self.cy, self.cz]), self.x[index][:, None], self.y[index][:, None], self.z[index][:, None])
+    def subset(self, index: tuple[np.ndarray, ...]) -> _Rays:
+        return _Rays(
+            np.array([self.cx, self.cy, self.cz]),
+            self.x[index][:, None],
+            self.y[index][:, None],
+            self.z[index][:, None],
+        )
 
 
 class Renderer:
@@ -51,7 +56,9 @@ class Renderer:
     def world_rays(self, pose_wc: np.ndarray) -> _Rays:
         rotation = pose_wc[:3, :3].astype(np.float32)
         r = self.rays
-        planes = [r[..., 0] * rotation[i, 0] + r[..., 1] * rotation[i, 1] + r[..., 2] * rotation[i, 2] for i in range(3)]
+        planes = [
+            r[..., 0] * rotation[i, 0] + r[..., 1] * rotation[i, 1] + r[..., 2] * rotation[i, 2] for i in range(3)
+        ]
         return _Rays(pose_wc[:3, 3], *planes)
 
     def _sample(self, t: np.ndarray, rays: _Rays, geometry: np.ndarray):
@@ -143,7 +150,9 @@ class Renderer:
             raise FloatingPointError(f"non-finite radiance at t={time_s:.3f} s: the renderer produced NaN or inf")
         rgb = np.round(255.0 * tone ** (1 / 2.2)).astype(np.uint8)
         if d.jpeg_quality is not None:
-            ok, encoded = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, d.jpeg_quality])
+            ok, encoded = cv2.imencode(
+                ".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, d.jpeg_quality]
+            )
             if not ok:
                 raise RuntimeError("JPEG encoding failed")
             rgb = cv2.cvtColor(cv2.imdecode(encoded, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
@@ -180,7 +189,9 @@ def project_planes(camera: CameraModel, points: np.ndarray, pose_wc: np.ndarray)
     rotation = pose_wc[:3, :3].astype(np.float32)
     offset = [points[i] - np.float32(pose_wc[i, 3]) for i in range(3)]
     # camera coordinates: R^T (p - c)
-    xc, yc, zc = (offset[0] * rotation[0, i] + offset[1] * rotation[1, i] + offset[2] * rotation[2, i] for i in range(3))
+    xc, yc, zc = (
+        offset[0] * rotation[0, i] + offset[1] * rotation[1, i] + offset[2] * rotation[2, i] for i in range(3)
+    )
     zc = np.maximum(zc, np.float32(1e-5))
     x, y = xc / zc, yc / zc
     k1, k2, p1, p2, k3 = (np.float32(c) for c in camera.distortion)

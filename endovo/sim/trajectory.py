@@ -17,7 +17,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation, RotationSpline, Slerp
 
-from endovo.geometry import look_at_rotation, rotation_angles_deg, relative_poses
+from endovo.geometry import look_at_rotation, relative_poses, rotation_angles_deg
 from endovo.sim.organ import Organ
 
 CHECK_RATE_HZ = 100.0
@@ -181,7 +181,9 @@ def check_trajectory(trajectory: Trajectory, organ: Organ, start: float, end: fl
     return None
 
 
-def make_trajectory(spec: TrajectoryClass, organ: Organ, duration_s: float, seed: int, margin_s: float = 0.1) -> Trajectory:
+def make_trajectory(
+    spec: TrajectoryClass, organ: Organ, duration_s: float, seed: int, margin_s: float = 0.1
+) -> Trajectory:
     """Draw a valid trajectory covering [-margin_s, duration_s + margin_s] (deterministic given the seed)."""
     rng = np.random.default_rng(seed)
     start, end = -margin_s, duration_s + margin_s
