@@ -31,7 +31,6 @@ import mlflow
 import numpy as np
 import pandas as pd
 import torch
-from hydra.utils import instantiate
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig
 from tqdm import tqdm
@@ -44,6 +43,7 @@ from bench.config import ConfigError, value
 from bench.data_location import data_root as configured_data_root
 from bench.data_location import dataset_digest, split_folders
 from bench.failures import task_wrapper
+from bench.model_registry import model_from_config
 from bench.paths import CONFIG_DIR, resolve_path
 from bench.simulated_data import generate_simulated
 from bench.tracking import ensure_experiment, standard_tags, tracked_run, tracking_uri
@@ -224,7 +224,8 @@ def learned_checkpoint(spec: dict[str, Any], name: str, training_run: str | None
 
 
 def load_model(checkpoint_path: Path) -> tuple[torch.nn.Module, dict[str, Any]]:
-    """Rebuild a trained model from its checkpoint alone (weights_only: nothing is unpickled)."""
+    """Rebuild a trained model from its checkpoint alone: weights_only (nothing is unpickled), and the model is
+    built from an allow-list of the project's models (bench/model_registry.py): nothing the file names runs."""
     state = load_checkpoint(checkpoint_path)
     check_checkpoint_version(state, checkpoint_path)
     extra = state.get("extra") or {}
@@ -232,7 +233,7 @@ def load_model(checkpoint_path: Path) -> tuple[torch.nn.Module, dict[str, Any]]:
         raise DatasetError(
             checkpoint_path, "checkpoint has no model/preprocess configuration (not written by endovo-train)"
         )
-    model = instantiate(extra["model_config"], _convert_="all")
+    model = model_from_config(extra["model_config"], checkpoint_path)
     model.load_state_dict(state["model"])
     return model, state
 

@@ -59,3 +59,27 @@ def test_a_weights_path_in_the_file_is_not_followed(tmp_path: Path) -> None:
         "best.pt",
     )
     assert model is not None  # built without reading the named file (it does not exist)
+
+
+def test_the_evaluation_refuses_a_crafted_checkpoint_and_writes_nothing(tmp_path: Path) -> None:
+    import torch
+
+    from bench.evaluate import load_model
+    from endovo.train import CHECKPOINT_VERSION
+
+    victim = tmp_path / "pwned.txt"
+    crafted = tmp_path / "best.pt"
+    torch.save(
+        {
+            "version": CHECKPOINT_VERSION,
+            "model": {},
+            "extra": {
+                "model_config": {"_target_": "pathlib.Path.write_text", "self": str(victim), "data": "x"},
+                "preprocess": {"image_size": [32, 32], "sfs_iterations": 1},
+            },
+        },
+        crafted,
+    )
+    with pytest.raises(DatasetError, match="not one of the project's models") as raised:
+        load_model(crafted)
+    assert str(crafted) in str(raised.value) and not victim.exists()
