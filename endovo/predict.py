@@ -70,7 +70,7 @@ def _carried_state(
     """Poses (N-1, 7) with the recurrent state carried through the sequence, `chunk` pairs per call."""
     outputs, state = [], None
     for start in range(0, rgbd.shape[0] - 1, chunk):
-        frames = torch.from_numpy(np.ascontiguousarray(rgbd[start : start + chunk + 1]))[None].to(device)
+        frames = torch.from_numpy(np.array(rgbd[start : start + chunk + 1]))[None].to(device)
         poses, state = model(network_input(frames, mean), state)
         outputs.append(poses[0].double().cpu())
     return torch.cat(outputs).numpy()
@@ -96,7 +96,7 @@ def _independent_windows(
         poses, _ = model(network_input(torch.from_numpy(frames).to(device), mean))
         outputs.append(poses.reshape(-1, 7).double().cpu())
     if full * pairs_per_window < n_pairs:  # the last, shorter window
-        frames = torch.from_numpy(np.ascontiguousarray(rgbd[full * pairs_per_window :]))[None].to(device)
+        frames = torch.from_numpy(np.array(rgbd[full * pairs_per_window :]))[None].to(device)
         outputs.append(model(network_input(frames, mean))[0][0].double().cpu())
     return torch.cat(outputs).numpy()
 
