@@ -22,7 +22,7 @@ progress: true
 experiment_name: ???
 method: ???
 train_data:
-  train: ???         # splits as <dataset>/<split> under <data_root>/<profile.name>/
+  train: ???         # splits as <dataset>/<split> under <data_root>/<data.folder>/
   val: [ex_vivo/val]
 
 loss:

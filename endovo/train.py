@@ -37,6 +37,7 @@ from torch.utils.data import DataLoader, Dataset, Subset
 from tqdm import tqdm
 
 from endovo import distributed
+from endovo.atomic import write_file_atomically
 from endovo.augment import AugmentConfig, AugmentedWindows, augmented_target_distribution
 from endovo.data.errors import DatasetError
 from endovo.geometry import canonicalize_quaternions, mean_relative_pose
@@ -206,9 +207,7 @@ def _private_generator() -> torch.Generator:
 
 
 def _atomic_save(obj: dict[str, Any], path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+    write_file_atomically(path, lambda tmp: torch.save(obj, tmp))
 
 
 def load_checkpoint(path: str | os.PathLike[str], map_location: str | torch.device = "cpu") -> dict[str, Any]:
