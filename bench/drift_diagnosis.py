@@ -24,7 +24,7 @@ import pandas as pd
 from bench.config import compose_config
 from bench.data_location import data_root as configured_data_root
 from bench.data_location import split_folders
-from bench.model_registry import model_from_config
+from bench.model_registry import load_trained_model
 from bench.paths import PROJECT_ROOT
 from endovo.atomic import write_text_atomically
 from endovo.data.format import read_meta, read_sequence
@@ -37,7 +37,6 @@ from endovo.geometry import (
 )
 from endovo.predict import predict_relative_poses
 from endovo.preprocess import PreprocessConfig, RGBDWindows
-from endovo.train import check_checkpoint_version, load_checkpoint
 
 COMPONENTS = ("tx", "ty", "tz", "qx", "qy", "qz")
 
@@ -97,11 +96,8 @@ def diagnose(
     checkpoint: Path, test_folders: list[Path], cache_dir: Path, time_symmetric: bool
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """(per-sequence error sources, per-component table) of one checkpoint on the given test sequences."""
-    state = load_checkpoint(checkpoint)
-    check_checkpoint_version(state, checkpoint)
-    extra = state.get("extra") or {}
-    model = model_from_config(extra.get("model_config"), checkpoint)
-    model.load_state_dict(state["model"])
+    model, state = load_trained_model(checkpoint)
+    extra = state["extra"]
     pre = extra["preprocess"]
     preprocess = PreprocessConfig(image_size=tuple(pre["image_size"]), sfs_iterations=int(pre["sfs_iterations"]))
     frames = RGBDWindows(test_folders, preprocess, window=2, stride=1, cache_dir=cache_dir, progress=False)

@@ -43,17 +43,23 @@ from bench.config import ConfigError, value
 from bench.data_location import data_root as configured_data_root
 from bench.data_location import dataset_digest, split_folders
 from bench.failures import task_wrapper
-from bench.model_registry import model_from_config
+from bench.model_registry import load_trained_model
 from bench.paths import CONFIG_DIR, resolve_path
 from bench.simulated_data import generate_simulated
 from bench.tracking import ensure_experiment, standard_tags, tracked_run, tracking_uri
-from endovo.data.errors import DatasetError
 from endovo.data.format import read_meta, read_sequence
 from endovo.data.torch_dataset import relative_pose_targets
-from endovo.evaluate import ALIGNMENTS, EvaluationError, EvaluationResult, associate, evaluate, results_to_frame
+from endovo.evaluate import (
+    ALIGNMENTS,
+    FRAME_COLUMNS,
+    EvaluationError,
+    EvaluationResult,
+    associate,
+    evaluate,
+    results_to_frame,
+)
 from endovo.predict import predict_relative_poses, trajectory_from_relatives
 from endovo.preprocess import PreprocessConfig, RGBDWindows
-from endovo.train import check_checkpoint_version, load_checkpoint
 from endovo.trajectory import Trajectory
 
 KINDS = ("learned", "trivial", "slam", "import")
@@ -224,18 +230,8 @@ def learned_checkpoint(spec: dict[str, Any], name: str, training_run: str | None
 
 
 def load_model(checkpoint_path: Path) -> tuple[torch.nn.Module, dict[str, Any]]:
-    """Rebuild a trained model from its checkpoint alone: weights_only (nothing is unpickled), and the model is
-    built from an allow-list of the project's models (bench/model_registry.py): nothing the file names runs."""
-    state = load_checkpoint(checkpoint_path)
-    check_checkpoint_version(state, checkpoint_path)
-    extra = state.get("extra") or {}
-    if "model_config" not in extra or "preprocess" not in extra:
-        raise DatasetError(
-            checkpoint_path, "checkpoint has no model/preprocess configuration (not written by endovo-train)"
-        )
-    model = model_from_config(extra["model_config"], checkpoint_path)
-    model.load_state_dict(state["model"])
-    return model, state
+    """Rebuild a trained model from its checkpoint alone (bench/model_registry.py::load_trained_model)."""
+    return load_trained_model(checkpoint_path)
 
 
 def run_learned(
@@ -397,17 +393,7 @@ def failure_rows(
     ]
     return pd.DataFrame(
         rows,
-        columns=[
-            "method",
-            "sequence",
-            "trajectory_class",
-            "camera",
-            "alignment",
-            "metric",
-            "length_mm",
-            "value",
-            "unit",
-        ],
+        columns=list(FRAME_COLUMNS),
     )
 
 

@@ -65,3 +65,18 @@ def model_from_config(config: Any, path: str | os.PathLike[str]) -> nn.Module:
         return builder(**kwargs)
     except (TypeError, ValueError) as exc:
         raise DatasetError(path, f"model_config does not build {target}: {exc}") from None
+
+
+def load_trained_model(path: str | os.PathLike[str]) -> tuple[nn.Module, dict[str, Any]]:
+    """(model with its trained weights, checkpoint state) from a checkpoint file alone: loaded with
+    weights_only (nothing is unpickled), version-checked, the model built by `model_from_config`."""
+    from endovo.train import check_checkpoint_version, load_checkpoint
+
+    state = load_checkpoint(path)
+    check_checkpoint_version(state, path)
+    extra = state.get("extra") or {}
+    if "model_config" not in extra or "preprocess" not in extra:
+        raise DatasetError(path, "checkpoint has no model/preprocess configuration (not written by endovo-train)")
+    model = model_from_config(extra["model_config"], path)
+    model.load_state_dict(state["model"])
+    return model, state
