@@ -100,6 +100,16 @@ def train_config(cfg: DictConfig, checkpoint_dir: Path) -> TrainConfig:
 class MlflowEpochLogger:
     """Per-epoch metrics under bench/schema.py's names, which the README documents (step = epoch)."""
 
+    def on_resume(self, history: list[EpochRecord]) -> None:
+        """Report the checkpointed epochs the run has no metrics for (killed after saving, before logging)."""
+        active = mlflow.active_run()
+        if active is None:
+            return
+        logged = {m.step for m in MlflowClient().get_metric_history(active.info.run_id, schema.TRAIN_LOSS)}
+        for record in history:
+            if record.epoch not in logged:
+                self.on_epoch(record, is_best=False)
+
     def on_epoch(self, record: EpochRecord, is_best: bool) -> None:
         mlflow.log_metrics(
             {

@@ -130,12 +130,19 @@ class TrainResult:
 
 
 class TrainCallbacks(Protocol):
+    def on_resume(self, history: list[EpochRecord]) -> None:
+        """The epochs the resumed checkpoint holds: a run killed between saving an epoch's checkpoint and
+        reporting it gets that epoch reported here, since training goes on after it."""
+
     def on_epoch(self, record: EpochRecord, is_best: bool) -> None: ...
 
     def on_checkpoint(self, path: Path, is_best: bool) -> None: ...
 
 
 class _NoCallbacks:
+    def on_resume(self, history: list[EpochRecord]) -> None:
+        pass
+
     def on_epoch(self, record: EpochRecord, is_best: bool) -> None:
         pass
 
@@ -445,6 +452,8 @@ def _train(
         start_epoch = int(state["epoch"]) + 1
         best_val, best_epoch, beta = float(state["best_val_loss"]), int(state["best_epoch"]), float(state["beta"])
         best_score = float(state["best_score"])
+        if main:
+            callbacks.on_resume(history)
     net = distributed.wrap(model, ctx)  # after resume: DDP broadcasts rank 0's (loaded) weights
 
     baseline_motion = mean_motion(train_targets)

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import mlflow
 import pytest
 from conftest import TINY_NETWORK
 from mlflow.tracking import MlflowClient
@@ -110,7 +111,9 @@ def test_a_crashed_run_ends_failed(data_root: Path, tmp_path: Path) -> None:
 
 
 def test_an_interrupted_run_ends_killed_and_resumes(data_root: Path, tmp_path: Path) -> None:
-    args = overrides(data_root, tmp_path, "profile.train.epochs=40", "profile.train.windows_per_epoch=8")
+    # far more epochs than can finish before the signal, and no early stop: the run is surely killed mid-way
+    long_run = ("profile.train.epochs=2000", "profile.train.patience=2000", "profile.train.windows_per_epoch=8")
+    args = overrides(data_root, tmp_path, *long_run)
     process = subprocess.Popen([str(TRAIN), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     last = tmp_path / "ckpt" / "last.pt"
 
@@ -134,20 +137,40 @@ def test_an_interrupted_run_ends_killed_and_resumes(data_root: Path, tmp_path: P
     client, found = latest_run(tmp_path, "real_endovo")
     assert found.info.status == "KILLED"
     done = len(client.get_metric_history(found.info.run_id, "train/loss"))
-    assert 1 <= done < 40
+    assert 1 <= done < 2000
     # resume finishes the same run from the last checkpoint
     cfg = compose_config(
         "train",
         overrides(
             data_root,
             tmp_path,
+            *long_run,
             "profile.train.epochs=" + str(done + 1),
-            "profile.train.windows_per_epoch=8",
             "resume=true",
         ),
     )
     summary = run(cfg)
     assert summary["run_id"] == found.info.run_id
-    steps = [m.step for m in client.get_metric_history(found.info.run_id, "train/loss")]
+    # the signal may land between an epoch's checkpoint and its metrics: that epoch is reported on resume
+    steps = sorted(m.step for m in client.get_metric_history(found.info.run_id, "train/loss"))
     assert steps == list(range(1, done + 2))
     assert client.get_run(found.info.run_id).info.status == "FINISHED"
+
+
+def test_resume_reports_the_checkpointed_epochs_the_run_never_logged(tmp_path: Path) -> None:
+    """A kill between saving epoch 2's checkpoint and logging it: the resumed run logs epoch 2, once."""
+    from bench import schema
+    from bench.train import MlflowEpochLogger
+    from endovo.train import EpochRecord
+
+    def record(epoch: int) -> EpochRecord:
+        return EpochRecord(epoch, 1.0 / epoch, 0.5, 0.5, 2.0, 1.0, 1.0, 1e-3, 1.0, 10.0, 1.0, 1.5)
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    mlflow.set_tracking_uri(uri)
+    logger = MlflowEpochLogger()
+    with mlflow.start_run() as active:
+        logger.on_epoch(record(1), is_best=True)
+        logger.on_resume([record(1), record(2)])
+    history = MlflowClient(uri).get_metric_history(active.info.run_id, schema.TRAIN_LOSS)
+    assert sorted((m.step, m.value) for m in history) == [(1, 1.0), (2, 0.5)]
