@@ -9,8 +9,8 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import mlflow
+import numpy as np
 import pytest
 from conftest import TINY_NETWORK
 from mlflow.tracking import MlflowClient
