@@ -51,6 +51,20 @@ class NonFiniteLossError(RuntimeError):
     """The loss became NaN or infinite; the last good checkpoint is kept."""
 
 
+LR_SCHEDULES = ("constant", "cosine")
+
+
+def epoch_learning_rate(config: TrainConfig, epoch: int) -> float:
+    """The learning rate of epoch `epoch` (1-based).
+
+    A pure function of the epoch rather than a torch scheduler object, so that a resumed run needs no scheduler
+    state and an interrupted run follows the same rates as an uninterrupted one.
+    """
+    if config.lr_schedule == "constant":
+        return config.learning_rate
+    return config.learning_rate * 0.5 * (1.0 + math.cos(math.pi * (epoch - 1) / config.epochs))
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     epochs: int
@@ -59,6 +73,7 @@ class TrainConfig:
     beta: float | str = 1.0
     beta_init: float = 1.0
     learning_rate: float = 1e-3
+    lr_schedule: str = "constant"  # or "cosine": the rate decays from learning_rate towards 0 over `epochs`
     adam_betas: tuple[float, float] = (0.9, 0.999)
     adam_eps: float = 1e-8
     patience: int = 10
@@ -84,6 +99,8 @@ class TrainConfig:
         object.__setattr__(self, "adam_betas", tuple(self.adam_betas))
         if self.epochs < 1 or self.batch_size < 1:
             raise ValueError("epochs and batch_size must be >= 1")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}, got {self.lr_schedule!r}")
         if isinstance(self.beta, str) and self.beta != "auto":
             raise ValueError(f"beta must be a number or 'auto', got {self.beta!r}")
         if not isinstance(self.beta, str) and not (self.beta > 0 and math.isfinite(self.beta)):
@@ -479,6 +496,8 @@ def _train(
         loader, global_sizes = _epoch_loader(epoch_data, config, order, ctx)
         if ctx.active:
             torch.manual_seed(distributed.epoch_seed(config.seed, epoch, ctx.rank))
+        for group in optimizer.param_groups:
+            group["lr"] = epoch_learning_rate(config, epoch)
         net.train()
         sums = np.zeros(3)
         seen = 0

@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import os
+import signal
+import time
 from pathlib import Path
 
 import pytest
+
+from endovo.lifetime import become_subreaper, child_processes
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 # A tiny EndoVO (seconds per epoch on the smoke profile) for tests of the training machinery, not of learning.
@@ -40,3 +45,32 @@ def data_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("smoke-data")
     generate(compose_config("generate", ["profile=smoke", f"data_root={root}", "progress=false"]))
     return root
+
+
+@pytest.fixture(scope="session", autouse=True)
+def no_process_left_behind():
+    """Fail the session if any process it started outlives it.
+
+    The test process becomes a child subreaper, so an orphan of anything a test launched (a killed command's
+    pool workers, a server a fixture forgot) is adopted by it rather than by init, and is seen here. Stragglers
+    get a grace period to exit, then are killed and reported.
+    """
+    from multiprocessing import resource_tracker
+
+    if not become_subreaper():
+        yield
+        return
+    yield
+    own_tracker = getattr(getattr(resource_tracker, "_resource_tracker", None), "_pid", None)
+    deadline = time.monotonic() + 20
+    while (left := [p for p in child_processes() if p.pid != own_tracker]) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    for process in left:
+        try:
+            os.kill(process.pid, signal.SIGKILL)
+            os.waitpid(process.pid, 0)
+        except (ProcessLookupError, ChildProcessError):
+            pass
+    assert not left, "processes outlived the test session (killed now): " + "; ".join(
+        f"{p.pid} {p.command}" for p in left
+    )

@@ -360,33 +360,24 @@ INTERRUPTIBLE = [
 ]
 
 
-def busy_processes_in(folder: Path, window_s: float = 1.0) -> list[int]:
-    """Processes whose working directory is `folder` (a run's workers inherit its cwd) that used CPU time
-    during `window_s`: idle orphans blocked on the dead pool's pipes are harmless, rendering ones are not."""
-
-    def cpu_ticks() -> dict[int, int]:
-        ticks = {}
-        for entry in Path("/proc").iterdir():
-            if entry.name.isdigit():
-                try:
-                    if Path(os.readlink(entry / "cwd")) == folder:
-                        fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
-                        ticks[int(entry.name)] = int(fields[11]) + int(fields[12])
-                except (OSError, ValueError, IndexError):
-                    continue
-        return ticks
-
-    before = cpu_ticks()
-    time.sleep(window_s)
-    after = cpu_ticks()
-    return [pid for pid, t in after.items() if t - before.get(pid, t) > 10]
+def processes_in(folder: Path) -> list[int]:
+    """Live processes whose working directory is `folder` (a run's workers inherit its cwd; zombies have none)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if Path(os.readlink(entry / "cwd")) == folder:
+                    found.append(int(entry.name))
+            except OSError:
+                continue
+    return found
 
 
 @pytest.mark.parametrize("workers", [1, 2])
 def test_killed_run_leaves_no_half_sequence_and_a_rerun_completes(workers: int, tmp_path: Path) -> None:
     """SIGKILL mid-build (some sequences done, one being written): nothing half-written is visible; rerun heals.
-    In-process (1 worker) the half-written sequence stays as a .partial folder for the rerun to remove; a pool
-    worker notices its launcher is gone, stops, and removes its own partial folder."""
+    The half-written sequence stays as a .partial folder for the rerun to remove; pool workers are killed with
+    their launcher (endovo/lifetime.py), so nothing is left running either."""
     data_root = tmp_path / "data"
     env = {k: v for k, v in os.environ.items() if k not in ("ENDOVO_DATA", "HYDRA_FULL_ERROR")}
     args = [
@@ -414,13 +405,11 @@ def test_killed_run_leaves_no_half_sequence_and_a_rerun_completes(workers: int, 
                 process.wait()
     message = f"the run ended before it could be killed:\n{stderr_path.read_text()}"
     assert process.returncode == -signal.SIGKILL, message
-    # its pool workers stop rendering by themselves: no process in its folder uses the CPU for long after it
+    # its pool workers (and the queue's resource tracker) die with it: no process of the run is left
     deadline = time.monotonic() + 30
-    while busy_processes_in(tmp_path) and time.monotonic() < deadline:
-        time.sleep(0.5)
-    assert not busy_processes_in(tmp_path), (
-        f"processes kept working after the killed run: {busy_processes_in(tmp_path)}"
-    )
+    while processes_in(tmp_path) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not processes_in(tmp_path), f"processes outlived the killed run: {processes_in(tmp_path)}"
 
     specs = specs_for(INTERRUPTIBLE)
     visible = sequence_dirs(data_root)

@@ -17,10 +17,8 @@ again. Every such initialisation opens a new segment id; poses of different segm
 from __future__ import annotations
 
 import argparse
-import ctypes
 import json
 import os
-import signal
 import sys
 import time
 from pathlib import Path
@@ -40,6 +38,7 @@ from endovo.data.errors import DatasetError
 from endovo.data.format import read_sequence
 from endovo.data.tum import write_tum_trajectory
 from endovo.geometry import invert_poses
+from endovo.lifetime import die_with_parent
 
 UNINITIALISED_STATES = {"SYSTEM_NOT_READY", "NO_IMAGES_YET", "NOT_INITIALIZED"}
 LOST_STATES = {"RECENTLY_LOST", "LOST"}
@@ -169,18 +168,12 @@ def run(sequence_dir: Path, vocabulary: Path, settings: Path, out_dir: Path, max
     return stats
 
 
-def die_with_parent() -> None:
-    """Have Linux SIGKILL this process when the runner that started it dies (killed, or Ctrl-C'd hard);
+def die_with_launching_runner() -> None:
+    """Have the kernel kill this process when the runner that started it dies (killed, or Ctrl-C'd hard);
     its own timeout cannot help then, and an orphaned ORB-SLAM3 would keep two cores busy."""
     parent = os.environ.get(PARENT_PID_ENV)
-    if not parent:
-        return
-    try:
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG = 1 (linux/prctl.h)
-    except (OSError, AttributeError):  # not Linux: the runner's timeout still bounds the run
-        return
-    if os.getppid() != int(parent):  # the runner died before prctl took effect
-        os._exit(1)
+    if parent:
+        die_with_parent(int(parent))
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -191,7 +184,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("out_dir", type=Path)
     parser.add_argument("--max-frames", type=int, default=None)
     args = parser.parse_args(argv)
-    die_with_parent()
+    die_with_launching_runner()
     try:
         stats = run(args.sequence_dir, args.vocabulary, args.settings, args.out_dir, args.max_frames)
     except SlamError as exc:

@@ -20,12 +20,14 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
+from queue import Empty
 from typing import Any
 
 import cv2
 
 from endovo.atomic import write_text_atomically
 from endovo.data.format import PARTIAL_MARKER, SequenceWriter, is_complete, read_meta
+from endovo.lifetime import die_with_parent, parent_is_gone
 from endovo.sim.organ import Organ, make_organ
 from endovo.sim.sequence import SequenceSpec, render_frames
 
@@ -66,30 +68,50 @@ def write_simulated_sequence(spec: SequenceSpec, data_root: Path, on_frame: Call
     return spec.num_frames
 
 
-def generate_sequences(specs: list[SequenceSpec], data_root: str, progress_queue: Any = None) -> list[str]:
+_progress_queue: Any = None  # a pool worker's queue for frame counts (set by _start_worker)
+_launcher_pid: int | None = None
+
+
+def _start_worker(progress_queue: Any, launcher_pid: int) -> None:
+    """Pool initializer: die with the launching process (no orphans go on rendering) and keep the queue."""
+    global _progress_queue, _launcher_pid
+    die_with_parent(launcher_pid)
+    _progress_queue, _launcher_pid = progress_queue, launcher_pid
+
+
+def generate_sequences(specs: list[SequenceSpec], data_root: str) -> list[str]:
     """Worker-process entry: render sequences of one organ, reporting frames through the queue in batches."""
     cv2.setNumThreads(1)  # one process per core: OpenCV's own threads would only compete
     pending = 0
-    parent = os.getppid()
 
     def on_frame(index: int) -> None:
         nonlocal pending
-        if os.getppid() != parent:
-            # the launching process was killed (a pool does not take its workers with it): stop rendering, so
-            # that an orphan neither burns the CPU nor renames a sequence into place behind a newer run's back
+        if _launcher_pid is not None and parent_is_gone(_launcher_pid):
+            # where the kernel cannot kill an orphan (no PR_SET_PDEATHSIG): stop rendering, so that it neither
+            # burns the CPU nor renames a sequence into place behind a newer run's back
             raise SystemExit(f"endovo-generate worker {os.getpid()}: the launching process is gone; stopping")
         pending += 1
-        if progress_queue is not None and pending >= PROGRESS_EVERY:
-            progress_queue.put(pending)
+        if _progress_queue is not None and pending >= PROGRESS_EVERY:
+            _progress_queue.put(pending)
             pending = 0
 
     names = []
     for spec in specs:
         write_simulated_sequence(spec, Path(data_root), on_frame)
         names.append(spec.name)
-    if progress_queue is not None and pending:
-        progress_queue.put(pending)
+    if _progress_queue is not None and pending:
+        _progress_queue.put(pending)
     return names
+
+
+def _drain(queue: Any) -> int:
+    """The frame counts the workers have reported so far."""
+    total = 0
+    while True:
+        try:
+            total += queue.get_nowait()
+        except Empty:
+            return total
 
 
 def organ_tasks(specs: list[SequenceSpec], workers: int) -> list[list[SequenceSpec]]:
@@ -220,23 +242,26 @@ def build_datasets(
         # cv2.setNumThreads(1) then waits forever once the parent has used OpenCV (tests, notebooks, a
         # previous in-process build)
         context = multiprocessing.get_context("spawn")
-        with (
-            context.Manager() as manager,
-            ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=context) as pool,
-        ):
-            queue = manager.Queue()
-            pending = {pool.submit(generate_sequences, task, str(data_root), queue) for task in tasks}
+        # the queue reaches the workers through the initializer (a plain multiprocessing queue cannot be a task
+        # argument); no manager process, which would outlive a killed launcher like the workers used to
+        queue = context.Queue()
+        with ProcessPoolExecutor(
+            max_workers=min(workers, len(tasks)),
+            mp_context=context,
+            initializer=_start_worker,
+            initargs=(queue, os.getpid()),
+        ) as pool:
+            pending = {pool.submit(generate_sequences, task, str(data_root)) for task in tasks}
             while pending:
                 finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-                while not queue.empty():
-                    done_frames += queue.get()
-                    notify("frames", done_frames, total_frames)
+                done_frames += _drain(queue)
+                notify("frames", done_frames, total_frames)
                 for future in finished:
                     report.generated += future.result()  # re-raises a worker's error here
                     notify("sequences", len(report.generated), len(todo))
-            while not queue.empty():
-                done_frames += queue.get()
-            notify("frames", done_frames, total_frames)
+        done_frames += _drain(queue)
+        queue.close()
+        notify("frames", done_frames, total_frames)
     report.frames_rendered = total_frames
     report.index_files = write_indexes(data_root, specs)
     report.seconds = time.perf_counter() - start
