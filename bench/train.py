@@ -81,6 +81,7 @@ def train_config(cfg: DictConfig, checkpoint_dir: Path) -> TrainConfig:
             augment_reverse=float(value(cfg, "augment.reverse")),
             augment_mirror=float(value(cfg, "augment.mirror")),
             learning_rate=float(t.get("learning_rate", 1e-3)),
+            lr_schedule=str(t.get("lr_schedule", "constant")),
             patience=int(t["patience"]),
             windows_per_epoch=t.get("windows_per_epoch"),
             val_windows=t.get("val_windows"),

@@ -28,6 +28,7 @@ from endovo.train import (
     NonFiniteLossError,
     TrainConfig,
     dataset_targets,
+    epoch_learning_rate,
     load_checkpoint,
     target_statistics,
     train,
@@ -193,3 +194,18 @@ def test_component_r2_is_one_for_exact_zero_for_the_mean_and_ignores_the_quatern
     assert all(abs(v) < 1e-9 for v in mean.values())
     worse = component_r2(targets[::-1], targets)
     assert all(v < 0 for v in worse.values())
+
+
+def test_the_cosine_schedule_decays_from_the_initial_rate_and_is_recorded(folders, tmp_path: Path) -> None:
+    config = tiny_config(tmp_path, epochs=4, learning_rate=1e-3, lr_schedule="cosine")
+    rates = [epoch_learning_rate(config, epoch) for epoch in range(1, 5)]
+    assert rates[0] == pytest.approx(1e-3) and rates == sorted(rates, reverse=True) and rates[-1] > 0
+    assert rates[2] == pytest.approx(1e-3 * 0.5 * (1 + math.cos(math.pi * 2 / 4)))
+    assert epoch_learning_rate(replace(config, lr_schedule="constant"), 4) == pytest.approx(1e-3)
+    cosine = tiny_config(tmp_path, lr_schedule="cosine")
+    _, result = run_training(folders, tmp_path, cosine)
+    assert [r.learning_rate for r in result.history] == pytest.approx(
+        [epoch_learning_rate(cosine, e) for e in (1, 2, 3)]
+    )
+    with pytest.raises(ValueError, match="lr_schedule"):
+        replace(config, lr_schedule="step")
