@@ -45,6 +45,7 @@ from bench.data_location import dataset_digest, split_folders
 from bench.failures import task_wrapper
 from bench.model_registry import load_trained_model
 from bench.paths import CONFIG_DIR, resolve_path
+from bench.run_owner import close_abandoned_runs
 from bench.simulated_data import generate_simulated
 from bench.tracking import ensure_experiment, standard_tags, tracked_run, tracking_uri
 from endovo.data.format import read_meta, read_sequence
@@ -555,6 +556,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             print(f"endovo-evaluate: {job.run_name}: already evaluated (run {done}), skipped")
             summary["methods"][job.run_name] = {"run_id": done, "reused": True, "method": name, "seed": job.seed}
             continue
+        for closed in close_abandoned_runs(uri, study, schema.TAG_EVAL_KEY, key):
+            print(f"endovo-evaluate: run {closed} was left RUNNING by a process that is gone; marked it KILLED")
         tags = standard_tags(name, profile, test_digest)
         tags.update(
             {

@@ -24,6 +24,7 @@ from omegaconf import DictConfig, OmegaConf
 from bench import schema
 from bench.environment import git_commit
 from bench.paths import PROJECT_ROOT
+from bench.run_owner import owner_tags
 
 DEFAULT_DB = PROJECT_ROOT / "mlflow.db"
 DEFAULT_ARTIFACTS = PROJECT_ROOT / "mlartifacts"
@@ -124,7 +125,7 @@ def tracked_run(
     `run_id` continues an existing run (resumed training logs into the run it started).
     """
     experiment_id = ensure_experiment(experiment, uri)
-    tags = {**tags, **sweep_tags()}
+    tags = {**tags, **sweep_tags(), **owner_tags()}
     previous = signal.getsignal(signal.SIGTERM)
 
     def on_term(signum: int, frame: Any) -> None:

@@ -28,6 +28,7 @@ from bench.distributed import follower_summary, is_rank_zero, launch_rank, prepa
 from bench.failures import EXIT_NON_FINITE, task_wrapper
 from bench.paths import CONFIG_DIR, resolve_path
 from bench.preprocessing import preprocess_config
+from bench.run_owner import close_abandoned_runs
 from bench.simulated_data import generate_simulated
 from bench.tracking import log_config, standard_tags, tracked_run, tracking_uri
 from endovo.preprocess import RGBDWindows, training_mean
@@ -235,7 +236,12 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     if rank != 0:  # another torchrun rank: trains alongside rank 0, which alone tracks, prints and checkpoints
         return follower_summary(train(model, train_data, val_data, mean, config), rank)
     run_id_file = checkpoint_dir / RUN_ID_FILE
-    run_id = run_id_file.read_text().strip() if config.resume and run_id_file.is_file() else None
+    previous = run_id_file.read_text().strip() if run_id_file.is_file() else None  # the folder's last writer
+    run_id = previous if config.resume else None
+    experiment = str(value(cfg, "tracking.experiment"))
+    key, also = training_key(cfg), (previous,) if previous else ()
+    for closed in close_abandoned_runs(uri, experiment, schema.TAG_TRAINING_KEY, key, keep=run_id, also=also):
+        print(f"endovo-train: run {closed} was left RUNNING by a process that is gone; marked it KILLED")
     digest = dataset_digest(train_dirs + val_dirs)
     tags = standard_tags(str(value(cfg, "method")), str(value(cfg, "profile.name")), digest)
     tags.update(
@@ -246,9 +252,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             schema.TAG_SEED: str(int(value(cfg, "seed"))),
         }
     )
-    with tracked_run(
-        uri, str(value(cfg, "tracking.experiment")), f"{value(cfg, 'method')}-{checkpoint_dir.name}", tags, run_id
-    ) as active:
+    with tracked_run(uri, experiment, f"{value(cfg, 'method')}-{checkpoint_dir.name}", tags, run_id) as active:
         checkpoint_dir.mkdir(parents=True, exist_ok=True)
         run_id_file.write_text(active.info.run_id)
         if run_id is None:

@@ -110,10 +110,13 @@ def test_a_crashed_run_ends_failed(data_root: Path, tmp_path: Path) -> None:
     assert found.info.status == "FAILED"
 
 
-def test_an_interrupted_run_ends_killed_and_resumes(data_root: Path, tmp_path: Path) -> None:
-    # far more epochs than can finish before the signal, and no early stop: the run is surely killed mid-way
-    long_run = ("profile.train.epochs=2000", "profile.train.patience=2000", "profile.train.windows_per_epoch=8")
-    args = overrides(data_root, tmp_path, *long_run)
+# far more epochs than can finish before a signal, and no early stop: the run is surely interrupted mid-way
+LONG_RUN = ("profile.train.epochs=2000", "profile.train.patience=2000", "profile.train.windows_per_epoch=8")
+
+
+def start_and_interrupt(data_root: Path, tmp_path: Path, signum: int) -> tuple[MlflowClient, str, int]:
+    """Start a long training, send `signum` once its first epoch is logged; (client, run id, epochs logged)."""
+    args = overrides(data_root, tmp_path, *LONG_RUN)
     process = subprocess.Popen([str(TRAIN), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     last = tmp_path / "ckpt" / "last.pt"
 
@@ -130,31 +133,51 @@ def test_an_interrupted_run_ends_killed_and_resumes(data_root: Path, tmp_path: P
     deadline = time.time() + 120
     while not first_epoch_logged() and time.time() < deadline and process.poll() is None:
         time.sleep(0.2)
-    assert last.exists(), process.communicate()[1][-2000:]
-    process.send_signal(signal.SIGTERM)
-    process.wait(timeout=60)
+    if not last.exists():
+        process.kill()
+        pytest.fail(process.communicate()[1][-2000:])
+    process.send_signal(signum)
+    process.communicate(timeout=60)
     assert process.returncode != 0
     client, found = latest_run(tmp_path, "real_endovo")
-    assert found.info.status == "KILLED"
     done = len(client.get_metric_history(found.info.run_id, "train/loss"))
     assert 1 <= done < 2000
-    # resume finishes the same run from the last checkpoint
-    cfg = compose_config(
-        "train",
-        overrides(
-            data_root,
-            tmp_path,
-            *long_run,
-            "profile.train.epochs=" + str(done + 1),
-            "resume=true",
-        ),
-    )
-    summary = run(cfg)
-    assert summary["run_id"] == found.info.run_id
+    return client, found.info.run_id, done
+
+
+def resume_to(data_root: Path, tmp_path: Path, epochs: int, resume: bool = True) -> dict:
+    extra = (*LONG_RUN, f"profile.train.epochs={epochs}", f"resume={str(resume).lower()}")
+    return run(compose_config("train", overrides(data_root, tmp_path, *extra)))
+
+
+def test_an_interrupted_run_ends_killed_and_resumes(data_root: Path, tmp_path: Path) -> None:
+    client, run_id, done = start_and_interrupt(data_root, tmp_path, signal.SIGTERM)
+    assert client.get_run(run_id).info.status == "KILLED"
+    summary = resume_to(data_root, tmp_path, done + 1)  # resume finishes the same run from the last checkpoint
+    assert summary["run_id"] == run_id
     # the signal may land between an epoch's checkpoint and its metrics: that epoch is reported on resume
-    steps = sorted(m.step for m in client.get_metric_history(found.info.run_id, "train/loss"))
+    steps = sorted(m.step for m in client.get_metric_history(run_id, "train/loss"))
     assert steps == list(range(1, done + 2))
-    assert client.get_run(found.info.run_id).info.status == "FINISHED"
+    assert client.get_run(run_id).info.status == "FINISHED"
+
+
+def test_a_run_whose_process_was_killed_hard_does_not_stay_running(data_root: Path, tmp_path: Path) -> None:
+    """SIGKILL leaves no chance to end the run: the next training with the same key sees its owner is gone."""
+    client, run_id, _ = start_and_interrupt(data_root, tmp_path, signal.SIGKILL)
+    assert client.get_run(run_id).info.status == "RUNNING"  # what SIGKILL leaves
+    tags = client.get_run(run_id).data.tags
+    assert tags["owner_host"] and tags["owner_pid"] and tags["owner_start"]
+    summary = resume_to(data_root, tmp_path, 1, resume=False)  # a plain rerun: a new run, the old one closed
+    assert summary["run_id"] != run_id
+    assert client.get_run(run_id).info.status == "KILLED"
+    assert client.get_run(summary["run_id"]).info.status == "FINISHED"
+
+
+def test_resume_continues_a_hard_killed_run(data_root: Path, tmp_path: Path) -> None:
+    client, run_id, done = start_and_interrupt(data_root, tmp_path, signal.SIGKILL)
+    summary = resume_to(data_root, tmp_path, done + 1)
+    assert summary["run_id"] == run_id and client.get_run(run_id).info.status == "FINISHED"
+    assert not [r for r in client.search_runs([client.get_run(run_id).info.experiment_id]) if r.info.run_id != run_id]
 
 
 def test_resume_reports_the_checkpointed_epochs_the_run_never_logged(tmp_path: Path) -> None:
