@@ -515,6 +515,10 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     # a length beyond a short sequence's path is NaN and counted as missing in the report; one line per
     # (method, sequence, length) on the console would bury the progress
     logging.getLogger("endovo.evaluate").setLevel(logging.ERROR)
+    specs = method_specs(cfg)
+    for spec in specs.values():  # a given model file is checked before any data is made or run is started
+        if spec["kind"] == "learned" and spec.get("checkpoint"):
+            load_trained_model(resolve_path(str(spec["checkpoint"])))
     data_root = configured_data_root(cfg)
     profile = str(value(cfg, "profile.name"))
     generate_simulated(cfg, data_root, seed_key="data_seed")  # cached: no work when the data exists
@@ -533,7 +537,6 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     test_digest = dataset_digest(test_dirs)
     ensure_experiment(study, uri)
     summary: dict[str, Any] = {"study": study, "tracking_uri": uri, "methods": {}}
-    specs = method_specs(cfg)
     needs_seeds = any(s["kind"] == "learned" and not s.get("checkpoint") for s in specs.values())
     seeds = evaluation_seeds(cfg) if needs_seeds else []
     # every training run is looked up before anything is evaluated: a missing seed fails here, not half-way

@@ -31,8 +31,17 @@ from bench.preprocessing import preprocess_config
 from bench.run_owner import close_abandoned_runs
 from bench.simulated_data import generate_simulated
 from bench.tracking import log_config, standard_tags, tracked_run, tracking_uri
+from endovo.data.errors import DatasetError
 from endovo.preprocess import RGBDWindows, training_mean
-from endovo.train import EpochRecord, NonFiniteLossError, TrainConfig, TrainResult, train
+from endovo.train import (
+    LAST_CHECKPOINT,
+    EpochRecord,
+    NonFiniteLossError,
+    TrainConfig,
+    TrainResult,
+    check_resumable,
+    train,
+)
 
 RUN_ID_FILE = "mlflow_run_id"
 
@@ -235,6 +244,12 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     config = train_config(cfg, checkpoint_dir)
     if rank != 0:  # another torchrun rank: trains alongside rank 0, which alone tracks, prints and checkpoints
         return follower_summary(train(model, train_data, val_data, mean, config), rank)
+    last_checkpoint = checkpoint_dir / LAST_CHECKPOINT
+    if config.resume and last_checkpoint.is_file():  # a corrupt file fails here, before any run is touched
+        try:
+            check_resumable(last_checkpoint)
+        except DatasetError as exc:
+            raise DatasetError(exc.path, f"{exc.problem}; delete it, or train from scratch with resume=false") from None
     run_id_file = checkpoint_dir / RUN_ID_FILE
     previous = run_id_file.read_text().strip() if run_id_file.is_file() else None  # the folder's last writer
     run_id = previous if config.resume else None

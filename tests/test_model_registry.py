@@ -83,3 +83,64 @@ def test_the_evaluation_refuses_a_crafted_checkpoint_and_writes_nothing(tmp_path
     with pytest.raises(DatasetError, match="not one of the project's models") as raised:
         load_model(crafted)
     assert str(crafted) in str(raised.value) and not victim.exists()
+
+
+def damaged_checkpoints(tmp_path: Path) -> dict[str, Path]:
+    """An empty file, random bytes, a real checkpoint cut in half, and one holding a non-tensor object."""
+    import pathlib
+
+    import torch
+
+    good = tmp_path / "good.pt"
+    torch.save({"version": 2, "model": {"w": torch.zeros(1000)}}, good)
+    files = {
+        "empty": b"",
+        "random": bytes(range(256)) * 40,
+        "cut": good.read_bytes()[: good.stat().st_size // 2],
+    }
+    paths = {}
+    for name, data in files.items():
+        paths[name] = tmp_path / f"{name}.pt"
+        paths[name].write_bytes(data)
+    paths["object"] = tmp_path / "object.pt"
+    torch.save({"version": 2, "model": pathlib.PurePosixPath("/x")}, paths["object"])
+    paths["list"] = tmp_path / "list.pt"
+    torch.save([1, 2], paths["list"])
+    return paths
+
+
+@pytest.mark.parametrize("damage", ["empty", "random", "cut", "object", "list"])
+def test_a_damaged_checkpoint_is_a_clear_error_naming_it(tmp_path: Path, damage: str) -> None:
+    from bench.evaluate import load_model
+
+    path = damaged_checkpoints(tmp_path)[damage]
+    with pytest.raises(DatasetError, match="checkpoint") as raised:
+        load_model(path)
+    message = str(raised.value)
+    assert message.startswith(str(path)) and "weights_only=False" not in message
+
+
+def test_the_evaluation_command_exits_2_on_a_random_bytes_checkpoint(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    path = damaged_checkpoints(tmp_path)["random"]
+    evaluate = Path(sys.executable).with_name("endovo-evaluate")
+    result = subprocess.run(
+        [
+            str(evaluate),
+            "profile=smoke",
+            f"methods.realEndoVO.checkpoint={path}",
+            "run_methods=[realEndoVO]",
+            f"tracking.uri=sqlite:///{tmp_path / 'mlflow.db'}",
+            f"data_root={tmp_path / 'data'}",
+            f"work_dir={tmp_path / 'work'}",
+            "progress=false",
+            f"hydra.run.dir={tmp_path / 'h'}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert result.returncode == 2, result.stderr[-2000:]
+    assert f"endovo-evaluate: error: {path}" in result.stderr and "Traceback" not in result.stderr

@@ -18,6 +18,7 @@ from mlflow.tracking import MlflowClient
 from bench.config import ConfigError, compose_config
 from bench.data_location import split_folders
 from bench.train import run
+from endovo.data.errors import DatasetError
 from endovo.preprocess import PreprocessConfig, RGBDWindows, training_mean
 
 TRAIN = Path(sys.executable).with_name("endovo-train")
@@ -197,3 +198,15 @@ def test_resume_reports_the_checkpointed_epochs_the_run_never_logged(tmp_path: P
         logger.on_resume([record(1), record(2)])
     history = MlflowClient(uri).get_metric_history(active.info.run_id, schema.TRAIN_LOSS)
     assert sorted((m.step, m.value) for m in history) == [(1, 1.0), (2, 0.5)]
+
+
+def test_a_corrupt_last_checkpoint_is_refused_before_the_run_is_touched(data_root: Path, tmp_path: Path) -> None:
+    """Resume checks last.pt first: the error names it and the FINISHED run stays FINISHED (still selectable)."""
+    summary = run(compose_config("train", overrides(data_root, tmp_path)))
+    last = tmp_path / "ckpt" / "last.pt"
+    last.write_bytes(last.read_bytes()[: last.stat().st_size // 2])
+    with pytest.raises(DatasetError, match=rf"{last}: not a readable EndoVO checkpoint.*resume=false"):
+        run(compose_config("train", overrides(data_root, tmp_path, "resume=true", "profile.train.epochs=4")))
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    assert client.get_run(summary["run_id"]).info.status == "FINISHED"
+    assert len(client.search_runs([client.get_run(summary["run_id"]).info.experiment_id])) == 1
