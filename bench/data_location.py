@@ -8,6 +8,8 @@ there, all through `data_folder`, so that an override of `data.folder` moves wri
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from omegaconf import DictConfig
@@ -66,3 +68,20 @@ def dataset_digest(folders: list[Path]) -> str:
         f"{p.parent.parent.name}/{p.parent.name}/{p.name}:{(read_meta(p) or {}).get('content_digest')}" for p in folders
     )
     return hashlib.sha256("\n".join(digests).encode()).hexdigest()
+
+
+@contextmanager
+def repair_hint(cfg: DictConfig, root: Path) -> Iterator[None]:
+    """Add to a DatasetError about a file of the generated data how to repair it: the next plain
+    endovo-generate only checks that sequences are complete, not that their files are intact."""
+    try:
+        yield
+    except DatasetError as exc:
+        if not Path(exc.path).resolve().is_relative_to(Path(root).resolve()) or "verify=true" in exc.problem:
+            raise
+        profile = value(cfg, "profile.name")
+        hint = (
+            f"; this is generated data: `endovo-generate profile={profile} data_root={root} verify=true` checks "
+            "every sequence against the digest in its meta.json and regenerates the damaged ones"
+        )
+        raise DatasetError(exc.path, exc.problem + hint, exc.line) from None

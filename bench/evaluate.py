@@ -41,7 +41,7 @@ from baselines.trivial import TRIVIAL_METHODS, mean_training_motion, trivial_rel
 from bench import schema
 from bench.config import ConfigError, value
 from bench.data_location import data_root as configured_data_root
-from bench.data_location import dataset_digest, split_folders
+from bench.data_location import dataset_digest, repair_hint, split_folders
 from bench.failures import task_wrapper
 from bench.model_registry import load_trained_model
 from bench.paths import CONFIG_DIR, resolve_path
@@ -512,6 +512,12 @@ def log_method(
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:
+    """Evaluate every selected method; a damaged file of the generated data is named with how to repair it."""
+    with repair_hint(cfg, configured_data_root(cfg)):
+        return evaluate_methods(cfg)
+
+
+def evaluate_methods(cfg: DictConfig) -> dict[str, Any]:
     # a length beyond a short sequence's path is NaN and counted as missing in the report; one line per
     # (method, sequence, length) on the console would bury the progress
     logging.getLogger("endovo.evaluate").setLevel(logging.ERROR)

@@ -84,11 +84,12 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     if data_root.exists() and not data_root.is_dir():
         raise ConfigError(f"config key data_root: {data_root} exists and is not a folder")
     if value(cfg, "data.kind") == "sim":
-        report = generate_simulated(cfg, data_root)
+        report = generate_simulated(cfg, data_root, verify=typed_value(cfg, "verify", bool))
         return {
             "data_root": str(data_root),
             "generated": len(report.generated),
             "skipped": len(report.skipped),
+            "repaired": report.repaired,
             "removed_partials": len(report.removed_partials),
             "removed_stale": len(report.removed_stale),
             "frames": report.frames_rendered,

@@ -65,7 +65,8 @@ def simulation_specs(cfg: DictConfig, seed_key: str = "seed") -> list:
     return specs
 
 
-def generate_simulated(cfg: DictConfig, data_root: Path, seed_key: str = "seed") -> BuildReport:
+def generate_simulated(cfg: DictConfig, data_root: Path, seed_key: str = "seed", verify: bool = False) -> BuildReport:
+    """Build what is missing; with `verify`, also what no longer matches its digest (endovo-generate verify=true)."""
     specs = simulation_specs(cfg, seed_key)
     bars: dict[str, tqdm] = {}
     show = bool(value(cfg, "progress"))
@@ -82,7 +83,9 @@ def generate_simulated(cfg: DictConfig, data_root: Path, seed_key: str = "seed")
 
     workers = typed_value(cfg, "workers", int, optional=True)
     try:
-        report = build_datasets(specs, data_root, workers=workers if workers else usable_cores(), progress=progress)
+        report = build_datasets(
+            specs, data_root, workers=workers if workers else usable_cores(), progress=progress, verify=verify
+        )
     finally:
         for bar in bars.values():
             bar.close()

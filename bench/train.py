@@ -23,7 +23,7 @@ from omegaconf import DictConfig, OmegaConf
 from bench import schema
 from bench.config import ConfigError, build, value
 from bench.data_location import data_root as configured_data_root
-from bench.data_location import dataset_digest, split_folders
+from bench.data_location import dataset_digest, repair_hint, split_folders
 from bench.distributed import follower_summary, is_rank_zero, launch_rank, preparation_lock
 from bench.failures import EXIT_NON_FINITE, task_wrapper
 from bench.paths import CONFIG_DIR, resolve_path
@@ -225,7 +225,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                 print(f"endovo-train: reusing the finished training run {previous.info.run_id} (same training key)")
             return reused_summary(previous, uri)
     data_root = configured_data_root(cfg)
-    with preparation_lock(data_root, enabled=bool(value(cfg, "trainer.distributed"))):  # torchrun ranks in turn
+    lock = preparation_lock(data_root, enabled=bool(value(cfg, "trainer.distributed")))  # torchrun ranks in turn
+    with lock, repair_hint(cfg, data_root):
         generate_simulated(cfg, data_root, seed_key="data_seed")  # cached: no work when the data exists
         train_dirs = split_folders(cfg, data_root, "train_data.train")
         val_dirs = split_folders(cfg, data_root, "train_data.val")

@@ -10,6 +10,8 @@ data_root: ${oc.env:ENDOVO_DATA,data}
 path: null           # source folder for data=endoslam_unity / tum_rgbd (same as data.path=)
 workers: null        # processes; null = one per CPU core
 progress: true
+verify: false        # true: also check every sequence against the content digest in its meta.json and
+                     # regenerate those that do not match (a PNG cut short, an edited ground truth)
 
 hydra:
   run:

@@ -28,6 +28,7 @@ from bench.generate import run
 from bench.paths import PROJECT_ROOT, resolve_path
 from bench.simulated_data import simulation_specs
 from endovo.camera import CameraModel
+from endovo.data.errors import DatasetError
 from endovo.data.format import PARTIAL_MARKER, is_complete, read_meta, read_sequence, verify_digest
 from endovo.geometry import poses_from_translations_quaternions
 
@@ -654,3 +655,50 @@ def test_cli_builds_the_smoke_profile_as_shipped(tmp_path: Path) -> None:
         folder = tmp_path / "data" / spec.dataset / spec.split / spec.name
         assert is_complete(folder, spec.spec_hash()) and verify_digest(folder)
         assert read_sequence(folder).rgb[0].shape == (spec.camera.height, 48, 3)
+
+
+# ------------------------------------------------------------------------------------- damaged data
+
+
+def damage(data_root: Path) -> tuple[Path, Path, Path]:
+    """Cut one PNG in half, drop the last line of another sequence's ground truth, and replace a third
+    sequence's meta.json by valid JSON that is no object; returns the three sequence folders."""
+    first, second, third = sequence_dirs(data_root)[:3]
+    png = sorted((first / "rgb").glob("*.png"))[5]
+    png.write_bytes(png.read_bytes()[: png.stat().st_size // 2])
+    truth = second / "groundtruth.txt"
+    truth.write_text("".join(truth.read_text().splitlines(keepends=True)[:-1]))
+    (third / "meta.json").write_text("[1, 2]")
+    return first, second, third
+
+
+def test_verify_regenerates_damaged_sequences_a_plain_run_does_not_notice(tmp_path: Path) -> None:
+    data_root = tmp_path / "data"
+    cli(INTERRUPTIBLE, data_root, tmp_path)
+    cut, shortened, not_an_object = damage(data_root)
+    plain = summary_of(cli(INTERRUPTIBLE, data_root, tmp_path))
+    assert plain["generated"] == 1 and plain["repaired"] == []  # only the unreadable meta.json is seen
+    assert is_complete(not_an_object) and not verify_digest(cut) and not verify_digest(shortened)
+    verified = summary_of(cli([*INTERRUPTIBLE, "verify=true"], data_root, tmp_path))
+    assert sorted(verified["repaired"]) == sorted([cut.name, shortened.name]) and verified["generated"] == 2
+    assert all(verify_digest(folder) for folder in sequence_dirs(data_root))
+    again = summary_of(cli([*INTERRUPTIBLE, "verify=true"], data_root, tmp_path))
+    assert again["repaired"] == [] and again["generated"] == 0
+
+
+def test_training_names_a_damaged_sequence_and_how_to_repair_it(tmp_path: Path) -> None:
+    from bench.train import run as train
+
+    data_root = tmp_path / "data"
+    cli(INTERRUPTIBLE, data_root, tmp_path)
+    _, shortened, _ = damage(data_root)
+    overrides = [
+        *INTERRUPTIBLE,
+        f"data_root={data_root}",
+        f"tracking.uri=sqlite:///{tmp_path / 'mlflow.db'}",
+        f"checkpoint_dir={tmp_path / 'ckpt'}",
+        f"train_data.train=[{shortened.parent.parent.name}/{shortened.parent.name}]",
+        "progress=false",
+    ]
+    with pytest.raises(DatasetError, match=r"groundtruth.*verify=true"):
+        train(compose_config("train", overrides))

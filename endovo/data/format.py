@@ -176,12 +176,14 @@ def write_sequence(
 
 
 def read_meta(sequence_dir: str | Path) -> dict[str, Any] | None:
-    """The meta.json of a sequence, or None when it is missing or unreadable (an incomplete sequence)."""
+    """The meta.json of a sequence, or None when it is missing, unreadable or not a JSON object (an incomplete
+    or damaged sequence)."""
     path = Path(sequence_dir) / META_FILE
     try:
-        return json.loads(path.read_text())
+        meta = json.loads(path.read_text())
     except (OSError, ValueError):
         return None
+    return meta if isinstance(meta, dict) else None
 
 
 def is_complete(sequence_dir: str | Path, spec_hash: str | None = None) -> bool:

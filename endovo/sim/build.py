@@ -26,7 +26,7 @@ from typing import Any
 import cv2
 
 from endovo.atomic import write_text_atomically
-from endovo.data.format import PARTIAL_MARKER, SequenceWriter, is_complete, read_meta
+from endovo.data.format import PARTIAL_MARKER, SequenceWriter, is_complete, read_meta, verify_digest
 from endovo.lifetime import die_with_parent, parent_is_gone
 from endovo.sim.organ import Organ, make_organ
 from endovo.sim.sequence import SequenceSpec, render_frames
@@ -41,6 +41,7 @@ class BuildReport:
     skipped: list[str] = field(default_factory=list)
     removed_partials: list[str] = field(default_factory=list)
     removed_stale: list[str] = field(default_factory=list)
+    repaired: list[str] = field(default_factory=list)  # complete but not matching their digest (verify=True)
     frames_rendered: int = 0
     seconds: float = 0.0
     index_files: list[Path] = field(default_factory=list)
@@ -202,10 +203,13 @@ def build_datasets(
     data_root: str | Path,
     workers: int = 1,
     progress: Callable[[str, int, int], None] | None = None,
+    verify: bool = False,
 ) -> BuildReport:
     """Generate every missing or stale sequence of `specs` under data_root.
 
-    `progress(kind, done, total)` is called with kind "frames" or "sequences" as work completes.
+    `progress(kind, done, total)` is called with kind "frames" or "sequences" as work completes. With `verify`,
+    a complete sequence whose files no longer match the content digest in its meta.json (a PNG cut short, an
+    edited ground truth) is regenerated too; without it, only the cheap completeness check runs.
     """
     start = time.perf_counter()
     data_root = Path(data_root)
@@ -217,7 +221,11 @@ def build_datasets(
     )
     todo = []
     for spec in specs:
-        if is_complete(sequence_path(data_root, spec), spec.spec_hash()):
+        folder = sequence_path(data_root, spec)
+        if is_complete(folder, spec.spec_hash()) and verify and not verify_digest(folder):
+            report.repaired.append(spec.name)
+            todo.append(spec)
+        elif is_complete(folder, spec.spec_hash()):
             report.skipped.append(spec.name)
         else:
             todo.append(spec)
