@@ -5,7 +5,6 @@ from __future__ import annotations
 import subprocess
 from pathlib import Path
 
-import mlflow
 import pytest
 from mlflow.tracking import MlflowClient
 
@@ -29,11 +28,11 @@ def test_an_owner_is_alive_while_its_process_runs_and_not_after() -> None:
 
 
 def running_run(uri: str, owner: dict[str, str]) -> str:
-    mlflow.set_tracking_uri(uri)
-    mlflow.set_experiment("e")
-    run = mlflow.start_run(tags={"training_key": "k", **owner})
-    mlflow.end_run(status="RUNNING")  # leaves it RUNNING, as a process killed with SIGKILL does
-    return run.info.run_id
+    """A run left RUNNING, as a process killed with SIGKILL leaves it (no fluent MLflow state touched)."""
+    client = MlflowClient(uri)
+    found = client.get_experiment_by_name("e")
+    experiment = found.experiment_id if found else client.create_experiment("e")
+    return client.create_run(experiment, tags={"training_key": "k", **owner}).info.run_id
 
 
 def test_abandoned_runs_are_killed_and_live_or_unknown_ones_left(tmp_path: Path) -> None:

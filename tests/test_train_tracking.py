@@ -193,7 +193,8 @@ def test_resume_reports_the_checkpointed_epochs_the_run_never_logged(tmp_path: P
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     mlflow.set_tracking_uri(uri)
     logger = MlflowEpochLogger()
-    with mlflow.start_run() as active:
+    experiment = MlflowClient(uri).create_experiment("resume")  # explicit: no experiment id left by another test
+    with mlflow.start_run(experiment_id=experiment) as active:
         logger.on_epoch(record(1), is_best=True)
         logger.on_resume([record(1), record(2)])
     history = MlflowClient(uri).get_metric_history(active.info.run_id, schema.TRAIN_LOSS)
