@@ -18,11 +18,9 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import math
 import sys
 import tempfile
-import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -46,18 +44,13 @@ from bench.failures import task_wrapper
 from bench.model_registry import load_trained_model
 from bench.paths import CONFIG_DIR, resolve_path
 from bench.run_owner import close_abandoned_runs
+from bench.scoring import MethodOutput, TestSequence, score_method, summary_metrics
 from bench.simulated_data import generate_simulated
 from bench.tracking import ensure_experiment, standard_tags, tracked_run, tracking_uri
 from endovo.data.format import read_meta, read_sequence
 from endovo.data.torch_dataset import relative_pose_targets
 from endovo.evaluate import (
     ALIGNMENTS,
-    FRAME_COLUMNS,
-    EvaluationError,
-    EvaluationResult,
-    associate,
-    evaluate,
-    results_to_frame,
 )
 from endovo.predict import predict_relative_poses, trajectory_from_relatives
 from endovo.preprocess import PreprocessConfig, RGBDWindows
@@ -67,29 +60,6 @@ KINDS = ("learned", "trivial", "slam", "import")
 EVALUATION_VERSION = (
     2  # part of every evaluation key: bump when scoring changes (2: unscorable alignments keep their coverage)
 )
-
-
-@dataclass
-class TestSequence:
-    """A test sequence with what the evaluation needs of it."""
-
-    path: Path
-    name: str
-    trajectory_class: str | None
-    camera: str | None
-    ground_truth: Trajectory
-    num_frames: int
-
-
-@dataclass
-class MethodOutput:
-    """What a method produced on every test sequence: trajectories, per-frame time, and per-sequence errors."""
-
-    trajectories: dict[str, Trajectory] = field(default_factory=dict)
-    seconds_per_frame: dict[str, float] = field(default_factory=dict)
-    errors: dict[str, str] = field(default_factory=dict)
-    stats: dict[str, dict[str, Any]] = field(default_factory=dict)
-    tags: dict[str, str] = field(default_factory=dict)
 
 
 # ---------------------------------------------------------------------------------------------- inputs
@@ -355,115 +325,6 @@ def run_import(spec: dict[str, Any], name: str, tests: list[TestSequence]) -> Me
         check_timestamps_match(trajectory, test.ground_truth.timestamps, path)
         output.trajectories[test.name] = trajectory
     return output
-
-
-# ---------------------------------------------------------------------------------------------- scoring
-
-
-def failure_rows(
-    method: str, test: TestSequence, alignment: str, estimated: int, coverage: float = 0.0
-) -> pd.DataFrame:
-    """A sequence the method gave no usable trajectory for (coverage 0), or one whose estimate could not be
-    scored under this alignment (e.g. Umeyama on a degenerate, nearly motionless path: its real coverage):
-    errors missing (NaN), counted by the report."""
-    rows = [
-        (method, test.name, test.trajectory_class, test.camera, alignment, "coverage", math.nan, coverage, "fraction"),
-        (
-            method,
-            test.name,
-            test.trajectory_class,
-            test.camera,
-            alignment,
-            "gt_frames",
-            math.nan,
-            float(test.num_frames),
-            "frames",
-        ),
-        (
-            method,
-            test.name,
-            test.trajectory_class,
-            test.camera,
-            alignment,
-            "estimated_frames",
-            math.nan,
-            float(estimated),
-            "frames",
-        ),
-        (method, test.name, test.trajectory_class, test.camera, alignment, "ate_rmse", math.nan, math.nan, "mm"),
-    ]
-    return pd.DataFrame(
-        rows,
-        columns=list(FRAME_COLUMNS),
-    )
-
-
-def score_method(
-    name: str, output: MethodOutput, tests: list[TestSequence], alignments: list[str], lengths_mm: list[float]
-) -> tuple[pd.DataFrame, dict[str, str]]:
-    """Every (sequence, alignment) scored through endovo.evaluate; failures become coverage-0 rows."""
-    frames: list[pd.DataFrame] = []
-    errors = dict(output.errors)
-    for test in tests:
-        estimate = output.trajectories.get(test.name)
-        for alignment in alignments:
-            if estimate is None:
-                frames.append(failure_rows(name, test, alignment, 0))
-                continue
-            try:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")  # lengths beyond the path: NaN with a note, reported as missing
-                    result: EvaluationResult = evaluate(
-                        test.ground_truth,
-                        estimate,
-                        method=name,
-                        lengths_mm=lengths_mm,
-                        alignment=alignment,
-                        sequence=test.name,
-                        trajectory_class=test.trajectory_class,
-                        camera=test.camera,
-                        seconds_per_frame=output.seconds_per_frame.get(test.name),
-                    )
-                frames.append(results_to_frame([result]))
-            except EvaluationError as exc:
-                errors[f"{test.name} ({alignment})"] = str(exc)
-                try:
-                    coverage = associate(test.ground_truth, estimate, sequence=test.name).coverage.fraction
-                except EvaluationError:
-                    coverage = 0.0
-                frames.append(failure_rows(name, test, alignment, len(estimate), coverage))
-    return pd.concat(frames, ignore_index=True), errors
-
-
-def summary_metrics(frame: pd.DataFrame, alignment: str) -> tuple[dict[str, float], dict[str, dict[int, float]]]:
-    """Means over sequences for MLflow: scalar metrics and the RPE curves keyed by integer length in mm."""
-    primary = frame[frame["alignment"] == alignment]
-
-    def mean_of(metric: str) -> float:
-        values = primary.loc[primary["metric"] == metric, "value"].astype(float)
-        return float(values.mean()) if values.notna().any() else math.nan
-
-    scalars = {
-        schema.EVAL_ATE_RMSE_MM: mean_of("ate_rmse"),
-        schema.EVAL_COVERAGE: mean_of("coverage"),
-        schema.EVAL_TIME_PER_FRAME_MS: mean_of("time_per_frame") * 1000.0,
-    }
-    for other in ALIGNMENTS:
-        part = frame[(frame["alignment"] == other) & (frame["metric"] == "ate_rmse")]["value"].astype(float)
-        if part.notna().any():
-            scalars[schema.eval_ate_under(other)] = float(part.mean())
-    scalars[schema.EVAL_SEQUENCES_FAILED] = float(
-        primary[(primary["metric"] == "coverage")]["value"].astype(float).eq(0.0).sum()
-    )
-    curves: dict[str, dict[int, float]] = {}
-    for metric, key in (("rpe_t_rmse", schema.EVAL_RPE_T_RMSE_MM), ("rpe_r_rmse", schema.EVAL_RPE_R_RMSE_DEG)):
-        rows = primary[primary["metric"] == metric]
-        curves[key] = {
-            int(round(length)): float(v)
-            for length, v in rows.groupby("length_mm")["value"].mean().items()
-            if not math.isnan(v)
-        }
-    return {k: v for k, v in scalars.items() if not math.isnan(v)}, curves
 
 
 def evaluation_key(name: str, spec: dict[str, Any], extra: dict[str, Any]) -> str:

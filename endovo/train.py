@@ -449,6 +449,132 @@ def _epoch_loader(
     return loader, [len(batch) for batch in batches]
 
 
+@dataclass
+class _Progress:
+    """Where a training stands: what `last.pt` restores and every epoch moves on."""
+
+    beta: float
+    history: list[EpochRecord] = field(default_factory=list)
+    next_epoch: int = 1
+    best_val: float = math.inf
+    best_score: float = math.inf
+    best_epoch: int = 0
+
+
+def _resume(path: Path, model: nn.Module, optimizer: torch.optim.Optimizer, device: torch.device) -> _Progress:
+    """Model, optimiser and random state from `last.pt`; the returned progress continues after its epoch."""
+    state = load_checkpoint(path, device)
+    check_checkpoint_version(state, path)
+    model.load_state_dict(state["model"])
+    optimizer.load_state_dict(state["optimizer"])
+    torch.set_rng_state(state["torch_rng"].cpu())
+    return _Progress(
+        beta=float(state["beta"]),
+        history=[EpochRecord(**r) for r in state["history"]],
+        next_epoch=int(state["epoch"]) + 1,
+        best_val=float(state["best_val_loss"]),
+        best_score=float(state["best_score"]),
+        best_epoch=int(state["best_epoch"]),
+    )
+
+
+def _train_epoch(
+    net: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    loader: DataLoader,
+    global_sizes: list[int],
+    mean: torch.Tensor,
+    beta: float,
+    config: TrainConfig,
+    ctx: distributed.Context,
+    epoch: int,
+    last_path: Path,
+) -> tuple[np.ndarray, float, float, float]:
+    """One epoch's optimisation steps: (global mean (loss, loss_t, loss_q), windows, pairs, seconds)."""
+    net.train()
+    sums = np.zeros(3)
+    seen = 0
+    pair_count = 0
+    started = time.perf_counter()
+    show = config.progress and ctx.is_main
+    batches = tqdm(loader, desc=f"epoch {epoch}", unit="batch", leave=False, disable=not show)
+    for index, batch in enumerate(batches):
+        weight = distributed.shard_weight(batch["relative_pose"].shape[0], global_sizes[index], ctx.world_size)
+        losses = train_step(
+            net,
+            optimizer,
+            batch,
+            mean,
+            beta,
+            config.translation_scale,
+            ctx.device,
+            weight=weight,
+            ctx=ctx if ctx.active else None,
+            window_weight=config.window_weight,
+        )
+        if not all(math.isfinite(v) for v in losses):
+            raise NonFiniteLossError(
+                f"epoch {epoch}, batch {index}: the loss is {losses[0]} (translation {losses[1]}, "
+                f"rotation {losses[2]}); training stopped. The last good checkpoint is {last_path} "
+                f"(epoch {epoch - 1})" + (" (none yet)" if epoch == 1 else "")
+            )
+        n, steps = batch["relative_pose"].shape[:2]
+        sums += n * np.array(losses)
+        seen += n
+        pair_count += n * steps
+        batches.set_postfix(loss=f"{losses[0]:.4f}")
+    seconds = time.perf_counter() - started
+    totals = distributed.all_sum([*sums, seen, pair_count], ctx)  # every rank: the global epoch's sums
+    return totals[:3] / max(float(totals[3]), 1), float(totals[3]), float(totals[4]), seconds
+
+
+def _save_checkpoints(
+    model: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    mean: torch.Tensor,
+    record: EpochRecord,
+    progress: _Progress,
+    is_best: bool,
+    config: TrainConfig,
+    extra_state: dict[str, Any] | None,
+    callbacks: TrainCallbacks,
+) -> None:
+    """`best.pt` when this epoch is the best so far, then `last.pt` (all resume needs), both atomic."""
+    common = {  # the plain model's weights (no DDP `module.` prefix)
+        "version": CHECKPOINT_VERSION,
+        "model": model.state_dict(),
+        "mean": mean.detach().cpu(),
+        "epoch": record.epoch,
+        "beta": progress.beta,
+        "translation_scale": config.translation_scale,
+        "extra": dict(extra_state or {}),
+    }
+    best_path, last_path = config.checkpoint_dir / "best.pt", config.checkpoint_dir / LAST_CHECKPOINT
+    if is_best:
+        _atomic_save({**common, "val_loss": record.val_loss}, best_path)
+        callbacks.on_checkpoint(best_path, True)
+    resumable = {
+        "optimizer": optimizer.state_dict(),
+        "torch_rng": torch.get_rng_state(),
+        "history": [asdict(r) for r in progress.history],
+        "best_val_loss": progress.best_val,
+        "best_score": progress.best_score,
+        "best_epoch": progress.best_epoch,
+    }
+    _atomic_save({**common, **resumable}, last_path)
+    callbacks.on_checkpoint(last_path, False)
+
+
+def _epoch_summary(record: EpochRecord, epochs: int, is_best: bool) -> str:
+    r2 = " ".join(f"{k} {v:.2f}" for k, v in record.val_r2.items())
+    return (
+        f"epoch {record.epoch}/{epochs}: train {record.train_loss:.4f} (t {record.train_loss_t:.4f}, "
+        f"q {record.train_loss_q:.4f}) val {record.val_loss:.4f} (t {record.val_loss_t:.4f}, "
+        f"q {record.val_loss_q:.4f}) beta {record.beta:.3g} R2 {r2} "
+        f"{record.samples_per_s:.0f} pairs/s{' *best*' if is_best else ''}"
+    )
+
+
 def _train(
     model: nn.Module,
     train_data: Dataset,
@@ -480,24 +606,11 @@ def _train(
     optimizer = torch.optim.Adam(
         model.parameters(), lr=config.learning_rate, betas=config.adam_betas, eps=config.adam_eps
     )
-    history: list[EpochRecord] = []
-    start_epoch = 1
-    best_val = math.inf
-    best_score = math.inf
-    best_epoch = 0
-    beta = float(config.beta_init if config.auto_beta else config.beta)
+    progress = _Progress(beta=float(config.beta_init if config.auto_beta else config.beta))
     if config.resume and last_path.is_file():
-        state = load_checkpoint(last_path, device)
-        check_checkpoint_version(state, last_path)
-        model.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        torch.set_rng_state(state["torch_rng"].cpu())
-        history = [EpochRecord(**r) for r in state["history"]]
-        start_epoch = int(state["epoch"]) + 1
-        best_val, best_epoch, beta = float(state["best_val_loss"]), int(state["best_epoch"]), float(state["beta"])
-        best_score = float(state["best_score"])
+        progress = _resume(last_path, model, optimizer, device)
         if main:
-            callbacks.on_resume(history)
+            callbacks.on_resume(progress.history)
     net = distributed.wrap(model, ctx)  # after resume: DDP broadcasts rank 0's (loaded) weights
 
     baseline_motion = mean_motion(train_targets)
@@ -505,15 +618,15 @@ def _train(
     _, mm_t, mm_q = constant_prediction_loss(val_subset, baseline_motion, 1.0, config.translation_scale)
     stopped_early = False
     epochs = tqdm(
-        range(start_epoch, config.epochs + 1),
+        range(progress.next_epoch, config.epochs + 1),
         desc="epochs",
         unit="epoch",
         disable=not (config.progress and main),
-        initial=start_epoch - 1,
+        initial=progress.next_epoch - 1,
         total=config.epochs,
     )
     for epoch in epochs:
-        if epoch - best_epoch > config.patience and best_epoch > 0:
+        if epoch - progress.best_epoch > config.patience and progress.best_epoch > 0:
             stopped_early = True
             break
         order = torch.Generator().manual_seed(config.seed * 100_003 + epoch)
@@ -525,41 +638,10 @@ def _train(
             torch.manual_seed(distributed.epoch_seed(config.seed, epoch, ctx.rank))
         for group in optimizer.param_groups:
             group["lr"] = epoch_learning_rate(config, epoch)
-        net.train()
-        sums = np.zeros(3)
-        seen = 0
-        pair_count = 0
-        started = time.perf_counter()
-        batches = tqdm(loader, desc=f"epoch {epoch}", unit="batch", leave=False, disable=not (config.progress and main))
-        for index, batch in enumerate(batches):
-            weight = distributed.shard_weight(batch["relative_pose"].shape[0], global_sizes[index], ctx.world_size)
-            losses = train_step(
-                net,
-                optimizer,
-                batch,
-                mean,
-                beta,
-                config.translation_scale,
-                device,
-                weight=weight,
-                ctx=ctx if ctx.active else None,
-                window_weight=config.window_weight,
-            )
-            if not all(math.isfinite(v) for v in losses):
-                raise NonFiniteLossError(
-                    f"epoch {epoch}, batch {index}: the loss is {losses[0]} (translation {losses[1]}, "
-                    f"rotation {losses[2]}); training stopped. The last good checkpoint is {last_path} "
-                    f"(epoch {epoch - 1})" + (" (none yet)" if epoch == 1 else "")
-                )
-            n, steps = batch["relative_pose"].shape[:2]
-            sums += n * np.array(losses)
-            seen += n
-            pair_count += n * steps
-            batches.set_postfix(loss=f"{losses[0]:.4f}")
-        seconds = time.perf_counter() - started
-        totals = distributed.all_sum([*sums, seen, pair_count], ctx)  # every rank: the global epoch's sums
-        sums, seen, pair_count = totals[:3], float(totals[3]), float(totals[4])
-        train_loss, train_t, train_q = sums / max(seen, 1)
+        beta = progress.beta
+        (train_loss, train_t, train_q), _, pair_count, seconds = _train_epoch(
+            net, optimizer, loader, global_sizes, mean, beta, config, ctx, epoch, last_path
+        )
         val_r2: dict[str, float] = {}
         val_loss, val_t, val_q = distributed.from_main(
             evaluate_loss(model, val_subset, mean, beta, config.batch_size, device, config.translation_scale, val_r2)
@@ -585,66 +667,35 @@ def _train(
             seconds=seconds,
             val_r2=val_r2,  # rank 0's (the only one that validates)
         )
-        history.append(record)
-        score = selection_score(config, val_loss, val_t, val_q, mm_t, mm_q)
-        record.selection_score = score
-        is_best = score < best_score - config.min_delta
+        progress.history.append(record)
+        record.selection_score = selection_score(config, val_loss, val_t, val_q, mm_t, mm_q)
+        is_best = record.selection_score < progress.best_score - config.min_delta
         if is_best:
-            best_score, best_val, best_epoch = score, float(val_loss), epoch
+            progress.best_score, progress.best_val, progress.best_epoch = record.selection_score, record.val_loss, epoch
         if config.auto_beta and train_q > 0:
-            beta = float(train_t / train_q)
-        if main:  # checkpoints of the plain model (no DDP `module.` prefix), callbacks, output
-            common = {
-                "version": CHECKPOINT_VERSION,
-                "model": model.state_dict(),
-                "mean": mean.detach().cpu(),
-                "epoch": epoch,
-                "beta": beta,
-                "translation_scale": config.translation_scale,
-                "extra": dict(extra_state or {}),
-            }
-            if is_best:
-                _atomic_save({**common, "val_loss": float(val_loss)}, best_path)
-                callbacks.on_checkpoint(best_path, True)
-            _atomic_save(
-                {
-                    **common,
-                    "optimizer": optimizer.state_dict(),
-                    "torch_rng": torch.get_rng_state(),
-                    "history": [asdict(r) for r in history],
-                    "best_val_loss": best_val,
-                    "best_score": best_score,
-                    "best_epoch": best_epoch,
-                },
-                last_path,
-            )
-            callbacks.on_checkpoint(last_path, False)
+            progress.beta = float(train_t / train_q)
+        if main:
+            _save_checkpoints(model, optimizer, mean, record, progress, is_best, config, extra_state, callbacks)
             callbacks.on_epoch(record, is_best)
-            summary = (
-                f"epoch {epoch}/{config.epochs}: train {train_loss:.4f} (t {train_t:.4f}, q {train_q:.4f}) "
-                f"val {val_loss:.4f} (t {val_t:.4f}, q {val_q:.4f}) beta {record.beta:.3g} "
-                f"R2 {' '.join(f'{k} {v:.2f}' for k, v in val_r2.items())} "
-                f"{record.samples_per_s:.0f} pairs/s{' *best*' if is_best else ''}"
-            )
+            summary = _epoch_summary(record, config.epochs, is_best)
             if config.progress:
                 tqdm.write(summary)
             else:
                 print(summary, flush=True)
         distributed.barrier(ctx)
 
-    if not history or (main and not best_path.is_file()):
+    if not progress.history or (main and not best_path.is_file()):
         raise RuntimeError(f"no epoch finished: no best checkpoint in {config.checkpoint_dir}")
-    best_beta = history[best_epoch - 1].beta  # compare the baseline under the beta of the kept model
-    mm_loss = mm_t + best_beta * mm_q
+    best_beta = progress.history[progress.best_epoch - 1].beta  # the baseline under the beta of the kept model
     return TrainResult(
-        history=history,
-        best_epoch=best_epoch,
-        best_val_loss=best_val,
+        history=progress.history,
+        best_epoch=progress.best_epoch,
+        best_val_loss=progress.best_val,
         best_checkpoint=best_path,
         last_checkpoint=last_path,
-        beta_final=beta,
+        beta_final=progress.beta,
         stopped_early=stopped_early,
-        mean_motion_val_loss=float(mm_loss),
+        mean_motion_val_loss=float(mm_t + best_beta * mm_q),
         mean_motion_val_loss_t=float(mm_t),
         mean_motion_val_loss_q=float(mm_q),
     )
