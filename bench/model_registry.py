@@ -70,7 +70,7 @@ def model_from_config(config: Any, path: str | os.PathLike[str]) -> nn.Module:
 def load_trained_model(path: str | os.PathLike[str]) -> tuple[nn.Module, dict[str, Any]]:
     """(model with its trained weights, checkpoint state) from a checkpoint file alone: loaded with
     weights_only (nothing is unpickled), version-checked, the model built by `model_from_config`."""
-    from endovo.train import check_checkpoint_version, load_checkpoint
+    from endovo.checkpoint import check_checkpoint_version, load_checkpoint
 
     state = load_checkpoint(path)
     check_checkpoint_version(state, path)

@@ -31,17 +31,10 @@ from bench.preprocessing import preprocess_config
 from bench.run_owner import close_abandoned_runs
 from bench.simulated_data import generate_simulated
 from bench.tracking import log_config, standard_tags, tracked_run, tracking_uri
+from endovo.checkpoint import LAST_CHECKPOINT, check_resumable
 from endovo.data.errors import DatasetError
 from endovo.preprocess import RGBDWindows, training_mean
-from endovo.train import (
-    LAST_CHECKPOINT,
-    EpochRecord,
-    NonFiniteLossError,
-    TrainConfig,
-    TrainResult,
-    check_resumable,
-    train,
-)
+from endovo.train import EpochRecord, NonFiniteLossError, TrainConfig, TrainResult, train
 
 RUN_ID_FILE = "mlflow_run_id"
 

@@ -25,7 +25,6 @@ from __future__ import annotations
 import math
 import os
 import time
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -37,14 +36,23 @@ from torch.utils.data import DataLoader, Dataset, Subset
 from tqdm import tqdm
 
 from endovo import distributed
-from endovo.atomic import write_file_atomically
 from endovo.augment import AugmentConfig, AugmentedWindows, augmented_target_distribution
-from endovo.data.errors import DatasetError
+from endovo.checkpoint import (
+    CHECKPOINT_VERSION,
+    LAST_CHECKPOINT,
+    check_checkpoint_version,
+    load_checkpoint,
+    save_atomically,
+)
 from endovo.geometry import canonicalize_quaternions, mean_relative_pose
 from endovo.models.loss import pose_loss, window_loss
 from endovo.preprocess import network_input
-
-CHECKPOINT_VERSION = 2  # 2: the pose regressor is a PoseHead (linear + target statistics buffers)
+from endovo.validation import (
+    constant_prediction_loss,
+    evaluate_loss,
+    private_generator,
+    scale_translation,
+)
 
 
 class NonFiniteLossError(RuntimeError):
@@ -199,7 +207,7 @@ def set_determinism(seed: int, deterministic: bool) -> None:
 
 def dataset_targets(dataset: Dataset) -> np.ndarray:
     """Every relative-pose target (M, 7) of a dataset's windows, in metres, as float64."""
-    loader = DataLoader(dataset, batch_size=64, shuffle=False, generator=_private_generator())
+    loader = DataLoader(dataset, batch_size=64, shuffle=False, generator=private_generator())
     return np.concatenate([batch["relative_pose"].reshape(-1, 7).double().numpy() for batch in loader])
 
 
@@ -224,144 +232,10 @@ def target_statistics(
     return torch.from_numpy(mean).float(), torch.from_numpy(std).float()
 
 
-def _private_generator() -> torch.Generator:
-    """For loaders that need no randomness: without one, DataLoader draws its base seed from the global RNG,
-    which would shift dropout's random stream and break resume-equals-uninterrupted."""
-    return torch.Generator().manual_seed(0)
-
-
-def _atomic_save(obj: dict[str, Any], path: Path) -> None:
-    write_file_atomically(path, lambda tmp: torch.save(obj, tmp))
-
-
-LAST_CHECKPOINT = "last.pt"  # what resume continues from
-RESUME_KEYS = ("model", "optimizer", "torch_rng", "history", "epoch", "best_val_loss", "best_epoch", "best_score")
-
-
-def load_checkpoint(path: str | os.PathLike[str], map_location: str | torch.device = "cpu") -> dict[str, Any]:
-    """Load a checkpoint without unpickling arbitrary objects; a file that is not one (missing, empty, cut short,
-    random bytes, or holding objects other than tensors and plain data) is a DatasetError naming it."""
-    if not Path(path).is_file():
-        raise DatasetError(path, "checkpoint not found")
-    try:
-        state = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as exc:  # torch raises RuntimeError, UnpicklingError, EOFError, zip errors... by damage
-        reason = str(exc).splitlines()[0][:160] if str(exc) else type(exc).__name__
-        if "weights_only" in str(exc) or "Unsupported global" in str(exc):
-            reason = "it holds objects other than tensors and plain data, which are never unpickled"
-        raise DatasetError(
-            path, f"not a readable EndoVO checkpoint ({reason}); the file is corrupt or cut short"
-        ) from None
-    if not isinstance(state, dict):
-        raise DatasetError(path, f"not an EndoVO checkpoint (holds a {type(state).__name__}, not a dict)")
-    return state
-
-
-def check_resumable(path: str | os.PathLike[str]) -> None:
-    """Refuse, before anything else is touched, a last checkpoint that cannot be resumed from."""
-    state = load_checkpoint(path)
-    check_checkpoint_version(state, path)
-    missing = [key for key in RESUME_KEYS if key not in state]
-    if missing:
-        raise DatasetError(path, f"checkpoint cannot be resumed from: it lacks {', '.join(missing)}")
-
-
-def check_checkpoint_version(state: dict[str, Any], path: str | os.PathLike[str]) -> None:
-    """Refuse a checkpoint of another layout with a message naming the file (rather than a key mismatch)."""
-    found = state.get("version")
-    if found != CHECKPOINT_VERSION:
-        raise DatasetError(
-            path,
-            f"checkpoint version {found}, this code reads version {CHECKPOINT_VERSION} "
-            "(2: the pose regressor predicts standardised targets); train the model again",
-        )
-
-
 def _subset(dataset: Dataset, count: int | None, generator: torch.Generator) -> Dataset:
     if count is None or count >= len(dataset):
         return dataset
     return Subset(dataset, torch.randperm(len(dataset), generator=generator)[:count].tolist())
-
-
-def scale_translation(relative_pose: torch.Tensor, scale: float) -> torch.Tensor:
-    """Relative poses with the translation multiplied by `scale` (the network regresses millimetres)."""
-    scaled = relative_pose.clone()
-    scaled[..., :3] = scaled[..., :3] * scale
-    return scaled
-
-
-POSE_COMPONENTS = ("tx", "ty", "tz", "qx", "qy", "qz")  # what per-component R^2 is reported for (qw is ~1)
-
-
-def _mean_loss(
-    dataset: Dataset,
-    batch_size: int,
-    predict: Callable[[dict[str, torch.Tensor]], torch.Tensor],
-    beta: float,
-    translation_scale: float,
-    device: torch.device,
-    r2: dict[str, float] | None = None,
-) -> tuple[float, float, float]:
-    """Pair-weighted mean (loss, loss_t, loss_q) of `predict(batch)` over a dataset, without gradients.
-
-    With `r2` (a dict, filled in place), also the coefficient of determination of each pose component
-    (POSE_COMPONENTS; translation in the regressed unit, quaternion canonicalised): 1 - SSE / SST over the
-    dataset's pairs, 0 for predicting the dataset's own mean, negative for worse."""
-    sums = np.zeros(3)
-    count = 0
-    predictions, targets = [], []
-    with torch.inference_mode():
-        for batch in DataLoader(dataset, batch_size=batch_size, shuffle=False, generator=_private_generator()):
-            target = scale_translation(batch["relative_pose"].to(device), translation_scale)
-            prediction = predict(batch)
-            total, loss_t, loss_q = pose_loss(prediction, target, beta)
-            n = target.shape[0]
-            sums += n * np.array([total.item(), loss_t.item(), loss_q.item()])
-            count += n
-            if r2 is not None:
-                predictions.append(prediction.reshape(-1, 7).double().cpu())
-                targets.append(target.reshape(-1, 7).double().cpu())
-    if r2 is not None and predictions:
-        r2.update(component_r2(torch.cat(predictions).numpy(), torch.cat(targets).numpy()))
-    return tuple(sums / max(count, 1))  # type: ignore[return-value]
-
-
-def component_r2(predictions: np.ndarray, targets: np.ndarray) -> dict[str, float]:
-    """R^2 per pose component (POSE_COMPONENTS) of (M, 7) predictions against (M, 7) targets."""
-    predictions, targets = np.array(predictions, dtype=np.float64), np.array(targets, dtype=np.float64)
-    predictions[:, 3:] = canonicalize_quaternions(predictions[:, 3:])
-    targets[:, 3:] = canonicalize_quaternions(targets[:, 3:])
-    sse = ((predictions - targets) ** 2).sum(axis=0)
-    sst = ((targets - targets.mean(axis=0)) ** 2).sum(axis=0)
-    return {name: float(1.0 - sse[i] / sst[i]) if sst[i] > 0 else math.nan for i, name in enumerate(POSE_COMPONENTS)}
-
-
-def evaluate_loss(
-    model: nn.Module,
-    dataset: Dataset,
-    mean: torch.Tensor,
-    beta: float,
-    batch_size: int,
-    device: torch.device,
-    translation_scale: float,
-    r2: dict[str, float] | None = None,
-) -> tuple[float, float, float]:
-    """Mean (loss, loss_t, loss_q) of the model over a dataset, in eval mode (per-component R^2 into `r2`)."""
-    model.eval()
-
-    def predict(batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        return model(network_input(batch["rgbd"].to(device), mean))[0]
-
-    return _mean_loss(dataset, batch_size, predict, beta, translation_scale, device, r2)
-
-
-def constant_prediction_loss(
-    dataset: Dataset, prediction: torch.Tensor, beta: float, translation_scale: float
-) -> tuple[float, float, float]:
-    """(loss, loss_t, loss_q) of predicting the same relative pose (in metres) for every pair."""
-    scaled = scale_translation(prediction, translation_scale)
-    constant = lambda batch: scaled.expand_as(batch["relative_pose"])  # noqa: E731
-    return _mean_loss(dataset, 64, constant, beta, translation_scale, torch.device("cpu"))
 
 
 def train_step(
@@ -443,9 +317,7 @@ def _epoch_loader(
         len(epoch_data), config.batch_size, order, drop_last=len(epoch_data) > config.batch_size
     )
     shards = [distributed.shard(batch, ctx.rank, ctx.world_size) for batch in batches]
-    loader = DataLoader(
-        epoch_data, batch_sampler=shards, num_workers=config.num_workers, generator=_private_generator()
-    )
+    loader = DataLoader(epoch_data, batch_sampler=shards, num_workers=config.num_workers, generator=private_generator())
     return loader, [len(batch) for batch in batches]
 
 
@@ -551,7 +423,7 @@ def _save_checkpoints(
     }
     best_path, last_path = config.checkpoint_dir / "best.pt", config.checkpoint_dir / LAST_CHECKPOINT
     if is_best:
-        _atomic_save({**common, "val_loss": record.val_loss}, best_path)
+        save_atomically({**common, "val_loss": record.val_loss}, best_path)
         callbacks.on_checkpoint(best_path, True)
     resumable = {
         "optimizer": optimizer.state_dict(),
@@ -561,7 +433,7 @@ def _save_checkpoints(
         "best_score": progress.best_score,
         "best_epoch": progress.best_epoch,
     }
-    _atomic_save({**common, **resumable}, last_path)
+    save_atomically({**common, **resumable}, last_path)
     callbacks.on_checkpoint(last_path, False)
 
 

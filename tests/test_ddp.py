@@ -28,8 +28,8 @@ from omegaconf import OmegaConf
 from bench.config import ConfigError, compose_config
 from bench.distributed import launch_rank
 from bench.train import run, train_config, training_key
+from endovo.checkpoint import load_checkpoint
 from endovo.distributed import global_batches, shard, shard_weight
-from endovo.train import load_checkpoint
 
 TRAIN = Path(sys.executable).with_name("endovo-train")
 TORCHRUN = Path(sys.executable).with_name("torchrun")

@@ -65,7 +65,7 @@ def test_the_evaluation_refuses_a_crafted_checkpoint_and_writes_nothing(tmp_path
     import torch
 
     from bench.evaluate import load_model
-    from endovo.train import CHECKPOINT_VERSION
+    from endovo.checkpoint import CHECKPOINT_VERSION
 
     victim = tmp_path / "pwned.txt"
     crafted = tmp_path / "best.pt"

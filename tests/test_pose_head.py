@@ -8,10 +8,10 @@ import pytest
 import torch
 
 from baselines.cnn_regressors import googlenet_pose
+from endovo.checkpoint import check_checkpoint_version
 from endovo.data.errors import DatasetError
 from endovo.models.endovo_net import EndoVO
 from endovo.models.pose_head import PoseHead
-from endovo.train import check_checkpoint_version
 
 OFFSET = torch.tensor([0.1, -0.2, 0.7, 0.01, -0.02, 0.0, 0.9995])
 SCALE = torch.tensor([0.8, 0.7, 0.9, 0.02, 0.02, 0.015, 0.002])

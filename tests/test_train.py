@@ -16,6 +16,7 @@ import pytest
 import torch
 
 from endovo.camera import CameraModel
+from endovo.checkpoint import load_checkpoint
 from endovo.data.format import write_sequence
 from endovo.data.sequence import ArrayFrames, Sequence
 from endovo.geometry import (
@@ -29,7 +30,6 @@ from endovo.train import (
     TrainConfig,
     dataset_targets,
     epoch_learning_rate,
-    load_checkpoint,
     target_statistics,
     train,
 )
@@ -183,7 +183,7 @@ def test_training_sets_the_statistics_and_a_plain_run_keeps_the_identity(folders
 
 
 def test_component_r2_is_one_for_exact_zero_for_the_mean_and_ignores_the_quaternion_sign() -> None:
-    from endovo.train import POSE_COMPONENTS, component_r2
+    from endovo.validation import POSE_COMPONENTS, component_r2
 
     rng = np.random.default_rng(0)
     q = rng.normal(size=(50, 4)) * [0.02, 0.02, 0.02, 0.0] + [0, 0, 0, 1]
