@@ -7,7 +7,7 @@ inception_widths:       # per module: 1x1, 3x3 reduce, 3x3, 5x5 reduce, 5x5, poo
   - [48, 48, 64, 12, 24, 24]
   - [64, 64, 96, 16, 32, 32]
 pool_after: [1]         # a 3x3/2 max-pool after the second inception (GoogLeNet: after 3b)
-lstm_hidden: 1000       # the paper's width
+lstm_hidden: ${oc.select:profile.endovo.lstm_hidden,1000}  # the paper's 1000 unless the profile sets its own
 lstm_layers: 2
 dropout: 0.5
 spatial_grid: 4         # features keep a 4x4 layout of the image (1 = global average pooling, see README)

@@ -13,6 +13,8 @@ ex_vivo:
 phantom:
   organs: 1
   frames_per_pair: 1200
+endovo:                   # EndoVO's own size at this profile (conf/model/endovo.yaml reads it; omitted: the paper's)
+  lstm_hidden: 1000       # the paper's 2 x 1000 units; 256 trains 1.6x the pairs/s here (README: "Training budget")
 train:
   image_size: [64, 64]
   window: 6
