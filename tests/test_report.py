@@ -56,6 +56,7 @@ FIGURES = (
     "error_vs_length.png",
     "error_vs_length_trad.png",
     "error_vs_length_by_class.png",
+    "error_vs_length_by_camera.png",
     "trajectories.png",
     "trajectories_trad.png",
     "loss_curves.png",
@@ -245,21 +246,36 @@ def log_evaluation(
     return active.info.run_id
 
 
+MEAN_MOTION_T, MEAN_MOTION_Q = 10.0, 0.12  # the mean-motion levels of the fake training run's validation set
+
+
+def val_loss_q(epoch: int) -> float:
+    """The fake rotation validation loss: best at epoch 3, then 10 % higher per epoch (it over-fits)."""
+    return 0.1 / min(epoch, 3) * (1.0 + 0.1 * max(0, epoch - 3))
+
+
 def log_training(uri: str, seed: int | None = None) -> str:
-    """A training run in its own experiment with per-epoch losses (step = epoch); tag `seed` when given."""
+    """A training run in its own experiment with the per-epoch metrics bench/train.py logs (step = epoch) and
+    the mean-motion levels it logs once; tag `seed` when given. Translation keeps improving, rotation is best at
+    epoch 3 and then rises (val_loss_q)."""
     tags = {"method": "realEndoVO", **({"seed": str(seed)} if seed is not None else {})}
     scale = 1.0 + 0.2 * (seed or 0)
     with tracked_run(uri, "real_endovo", "realEndoVO-abc", tags) as active:
         for epoch in range(1, EPOCHS + 1):
+            val_t, val_q = 9.0 / epoch, val_loss_q(epoch)
             mlflow.log_metrics(
                 {
                     "train/loss": scale * 10.0 / epoch,
+                    "train/loss_t": scale * 8.0 / epoch,
+                    "train/loss_q": scale * 0.09 / epoch,
                     "val/loss": scale * 12.0 / epoch + 0.5,
-                    "val/loss_t": 9.0 / epoch,
-                    "val/loss_q": 0.1 / epoch,
+                    "val/loss_t": val_t,
+                    "val/loss_q": val_q,
+                    "val/selection_score": val_t / MEAN_MOTION_T + val_q / MEAN_MOTION_Q,
                 },
                 step=epoch,
             )
+        mlflow.log_metrics({"val/mean_motion_loss_t": MEAN_MOTION_T, "val/mean_motion_loss_q": MEAN_MOTION_Q})
     return active.info.run_id
 
 
@@ -423,6 +439,88 @@ def test_per_class_table_and_missing_lengths_are_reported(report: ReportResult) 
     assert "RPE at 40 mm missing for 1 of 4 sequences" in text
     slow = next(line for line in lines if "| slow |" in line)
     assert slow.rstrip(" |").endswith("–")
+
+
+def section(markdown: str, heading: str) -> str:
+    """The text of one `## ` section of report.md."""
+    return markdown.split(f"## {heading}\n")[1].split("\n## ")[0]
+
+
+def test_the_per_camera_table_has_a_row_per_camera_and_method_and_a_figure(report: ReportResult) -> None:
+    text = section(report.report_md.read_text(), "By camera")
+    lines = [line for line in text.splitlines() if line.startswith("| ") and not line.startswith("| Method")]
+    table = [tuple(c.strip() for c in line.strip("|").split("|")[:3]) for line in lines]
+    cameras = [("NanEye", "2"), ("Misumi V3506", "1"), ("Potensic", "1")]
+    methods = list(report.summary["method"])
+    assert table[: len(methods) * 3] == [(m, c, n) for m in methods for c, n in cameras]
+    frame = read_metrics_csv(report.metrics_csv)
+    naneye = frame[
+        (frame["method"] == "simEndoVO")
+        & (frame["camera"] == "naneye")
+        & (frame["metric"] == "ate_rmse")
+        & (frame["alignment"] == "none")
+    ]
+    row = next(line for line in lines if line.startswith("| simEndoVO | NanEye |"))
+    assert row.split("|")[4].strip() == format_value(naneye["value"].mean())
+    # the learned methods' RPE relative to zero_motion's on each camera, and where it is lowest
+    assert "| Method | NanEye | Misumi V3506 | Potensic |" in text
+    assert "Translation ratio by camera: realEndoVO lowest on" in text
+    assert (report.out_dir / "error_vs_length_by_camera.png").is_file()
+
+
+def test_the_uncertainty_section_and_csv_give_the_same_intervals_of_the_summary_means(report: ReportResult) -> None:
+    text = section(report.report_md.read_text(), "Uncertainty over test sequences")
+    assert "method BCa, 10000 resamples" in text and "the resampling unit is the test sequence" in text
+    csv = pd.read_csv(report.out_dir / "uncertainty.csv", keep_default_na=False, na_values=[""])
+    means = csv[csv["statistic"] == "mean"]
+    assert sorted(set(means["metric"])) == ["ate_rmse", "rpe_r_rmse", "rpe_t_rmse"]
+    assert set(means.loc[means["metric"] != "ate_rmse", "length_mm"]) == {40.0}  # nearest reference_length_mm=50
+    summary = report.summary.set_index("method")
+    rows = table_rows(text, "Method")
+    for r in means.itertuples():
+        column = "ate_rmse_mm" if r.metric == "ate_rmse" else f"{r.metric}_{r.unit}@40"
+        assert r.estimate == pytest.approx(summary.loc[r.method, column], rel=1e-12), (r.method, r.metric)
+        assert r.low <= r.estimate <= r.high
+        header = "ATE RMSE (mm)" if r.metric == "ate_rmse" else f"RPE {r.metric[4]} @40 mm ({r.unit})"
+        assert rows[r.method][header] == f"{r.estimate:.2f} [{r.low:.2f}, {r.high:.2f}]"
+    orb = means[(means["method"] == "ORB-SLAM3") & (means["metric"] == "ate_rmse")].iloc[0]
+    assert (orb["sequences"], orb["dropped"]) == (3, 1), "the failed sequence is dropped and counted"
+    assert rows["ORB-SLAM3"]["Sequences"].startswith("3 (1 dropped)")
+    differences = csv[csv["statistic"] == "mean_difference"]
+    assert sorted(set(zip(differences["method"], differences["against"]))) == [
+        ("realEndoVO", "zero_motion"),
+        ("simEndoVO", "realEndoVO"),
+        ("simEndoVO", "zero_motion"),
+    ]
+    # a paired difference is the mean over the sequences both have of the per-sequence differences
+    frame = read_metrics_csv(report.metrics_csv)
+    ate = frame[(frame["metric"] == "ate_rmse") & (frame["alignment"] == "none")].pivot_table(
+        index="sequence", columns="method", values="value"
+    )
+    row = differences[
+        (differences["method"] == "simEndoVO")
+        & (differences["against"] == "realEndoVO")
+        & (differences["metric"] == "ate_rmse")
+    ].iloc[0]
+    assert row["estimate"] == pytest.approx((ate["simEndoVO"] - ate["realEndoVO"]).mean(), rel=1e-12)
+    assert set(csv["ci_method"]) == {"BCa"} and set(csv["resamples"]) == {10000} and set(csv["confidence"]) == {0.95}
+
+
+def test_the_training_section_says_from_the_curves_which_part_overfits(report: ReportResult) -> None:
+    history = pd.read_csv(report.out_dir / "loss_curves.csv")
+    levels = history[history["epoch"].isna()].set_index("metric")["value"]
+    assert levels.to_dict() == {"val/mean_motion_loss_q": MEAN_MOTION_Q, "val/mean_motion_loss_t": MEAN_MOTION_T}
+    score = history[history["metric"] == "val/beta_free_score"]["value"].tolist()
+    logged = history[history["metric"] == "val/selection_score"]["value"].tolist()
+    assert score == pytest.approx(logged, rel=1e-12) and len(score) == EPOCHS
+    text = section(report.report_md.read_text(), "Training")
+    row = table_rows(text, "Method")["realEndoVO"]
+    assert row["translation: best epoch"] == f"{EPOCHS} of {EPOCHS}" and row["translation: rise"] == "1.000"
+    assert row["rotation: best epoch"] == f"3 of {EPOCHS}"
+    assert row["rotation: rise"] == f"{val_loss_q(EPOCHS) / val_loss_q(3):.3f}"
+    assert row["rotation: best / mean motion"] == f"{val_loss_q(3) / MEAN_MOTION_Q:.3f}"
+    assert "over the 1 training runs, rotation's rises more than translation's on 1 (realEndoVO 1 of 1)" in text
+    assert "So our curves agree with the claim that rotation over-fits more than translation." in text
 
 
 def test_the_learned_models_are_compared_with_the_trivial_baselines(report: ReportResult) -> None:
@@ -677,7 +775,8 @@ def test_the_pure_report_modules_load_without_mlflow_hydra_or_plotting() -> None
     import subprocess
 
     code = (
-        "import sys, bench.report.tables, bench.report.stats, bench.report.checks, bench.report.markdown; "
+        "import sys, bench.report.tables, bench.report.stats, bench.report.checks, bench.report.markdown, "
+        "bench.report.uncertainty, bench.report.losses; "
         "print(sorted({m.split('.')[0] for m in sys.modules} & {'mlflow', 'hydra', 'matplotlib', 'seaborn'}))"
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=PROJECT_ROOT)

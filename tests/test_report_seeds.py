@@ -193,6 +193,44 @@ def test_the_comparison_with_the_baselines_is_stated_per_seed(report: ReportResu
         ) in section
 
 
+def test_intervals_are_per_seed_and_each_seed_is_paired_with_the_same_seed_of_realendovo(
+    report: ReportResult,
+) -> None:
+    text = report.report_md.read_text().split("## Uncertainty over test sequences\n")[1].split("\n## ")[0]
+    means = table_rows(text, "Method")
+    assert list(means) == [
+        "realEndoVO (seed 0)",
+        "realEndoVO (seed 1)",
+        "simEndoVO (seed 0)",
+        "zero_motion",
+        "constant_velocity",
+    ]
+    u = report.uncertainty
+    assert u is not None
+    pairs = list(dict.fromkeys(zip(u.differences["method"], u.differences["against"])))
+    assert pairs == [
+        ("realEndoVO (seed 0)", "zero_motion"),
+        ("realEndoVO (seed 1)", "zero_motion"),
+        ("simEndoVO (seed 0)", "zero_motion"),
+        ("simEndoVO (seed 0)", "realEndoVO (seed 0)"),
+    ]
+    frame = read_metrics_csv(report.metrics_csv)
+    assert u.length_mm == 40.0  # the evaluated length nearest reference_length_mm=50
+    t = frame[(frame["metric"] == "rpe_t_rmse") & (frame["length_mm"] == u.length_mm) & (frame["alignment"] == "none")]
+    ours = t[(t["method"] == "realEndoVO") & (t["seed"] == "1")].set_index("sequence")["value"]
+    zero = t[t["method"] == "zero_motion"].set_index("sequence")["value"]
+    both = (ours - zero).dropna()
+    row = u.differences[
+        (u.differences["method"] == "realEndoVO (seed 1)") & (u.differences["metric"] == "rpe_t_rmse")
+    ].iloc[0]
+    assert row["estimate"] == pytest.approx(both.mean(), rel=1e-12) and row["sequences"] == len(both)
+    assert row["dropped"] == 4 - len(both)
+    lines = [line for line in text.splitlines() if line.startswith("| realEndoVO (seed 1) | zero_motion |")]
+    assert len(lines) == 1 and f"{row['estimate']:+.2f} [{row['low']:+.2f}, {row['high']:+.2f}]" in lines[0]
+    training = report.report_md.read_text().split("## Training\n")[1].split("\n## ")[0]
+    assert "over the 2 training runs, rotation's rises more than translation's on 2 (realEndoVO 2 of 2)" in training
+
+
 def test_the_seeds_section_names_each_seeds_training_run(store: SeedStore, report: ReportResult) -> None:
     text = report.report_md.read_text()
     section = text.split("## Seeds")[1].split("## ")[0]

@@ -14,14 +14,18 @@ be re-made at any time without retraining or re-evaluating.
 
 It writes `out_dir` atomically (endovo/atomic.py: built in a temporary folder beside it, then swapped in):
 `report.md`, `metrics.csv` (all runs' tidy rows, `endovo.evaluate.FRAME_COLUMNS` with the run's `seed` after
-`method`, sorted), `loss_curves.csv` and seaborn PNG figures (`error_vs_length.png`, `error_vs_length_trad.png`,
-`error_vs_length_by_class.png`, `trajectories.png`, `trajectories_trad.png`, `loss_curves.png`), then logs the
+`method`, sorted), `uncertainty.csv` (bootstrap intervals over test sequences of the headline metrics and of
+the learned methods' differences to zero_motion and realEndoVO), `loss_curves.csv` and seaborn PNG figures
+(`error_vs_length.png`, `error_vs_length_trad.png`, `error_vs_length_by_class.png`,
+`error_vs_length_by_camera.png`, `trajectories.png`, `trajectories_trad.png`, `loss_curves.png`), then logs the
 same files to a run named `report` (tags `run_type=report`, `study`) in the study's experiment.
 
 Modules, one job each:
     core       ReportError, MethodRun, which runs count (per method and seed), their order, number formatting
-    tables     the tables from the tidy metrics rows, and the mean ± sd over seeds (pandas)
+    tables     the tables from the tidy metrics rows (overall, per class, per camera), mean ± sd over seeds
     stats      the comparison with the trivial baselines: mean and sign test, per seed (pandas, scipy)
+    uncertainty  bootstrap confidence intervals over test sequences, and paired ones for differences (scipy)
+    losses     the training curves' parts, mean-motion levels, beta-free score and over-fitting measure (pandas)
     checks     notes on failed sequences, missing lengths, logged metrics that disagree (pure)
     mlflow_io  runs, artifacts and curves read from MLflow; the `report` run logged to it
     figures    seaborn/matplotlib figures
@@ -36,7 +40,7 @@ import importlib
 from typing import Any
 
 # name -> the module defining it; imported on first use, so that the pure modules (core, tables, stats, checks,
-# markdown) load without MLflow or Hydra, while `from bench.report import main` (the console script
+# uncertainty, losses, markdown) load without MLflow or Hydra, while `from bench.report import main` (the console script
 # `endovo-report = "bench.report:main"`), `ReportError`, `run` keep working
 _EXPORTS = {
     "main": "app",

@@ -17,20 +17,27 @@ from bench.report import mlflow_io
 from bench.report.checks import consistency_notes, failure_notes, missing_rpe_notes
 from bench.report.core import MethodRun, ReportError, representatives
 from bench.report.figures import figure_drawer
+from bench.report.losses import beta_free_scores, overfitting
 from bench.report.markdown import ReportContent, render_markdown
 from bench.report.stats import comparison_blocks
 from bench.report.tables import (
     ate_by_alignment,
+    camera_table,
     class_table,
+    curve_column,
     metric_columns,
     primary_rows,
+    relative_to_baseline,
     sample_sequences,
     seed_statistics,
     select_lengths,
     summary_table,
     with_labels,
 )
+from bench.report.uncertainty import Uncertainty, uncertainty_csv, uncertainty_tables
 from endovo.atomic import write_folder_atomically
+
+UNCERTAINTY_CSV = "uncertainty.csv"  # beside metrics.csv: every interval of the Uncertainty section
 
 
 @dataclass
@@ -49,12 +56,15 @@ class ReportResult:
     notes: list[str] = field(default_factory=list)
     report_run_id: str | None = None
     seed_summary: pd.DataFrame = field(default_factory=pd.DataFrame)
+    uncertainty: Uncertainty | None = None
 
 
 def _write_files(
     built: Path, frame: pd.DataFrame, history: pd.DataFrame, draw: Callable[[Path], list[str]], content: ReportContent
 ) -> None:
     frame.to_csv(built / "metrics.csv", index=False)
+    if content.uncertainty is not None:
+        uncertainty_csv(content.uncertainty).to_csv(built / UNCERTAINTY_CSV, index=False)
     history.to_csv(built / "loss_curves.csv", index=False)
     content.figures = draw(built)
     (built / "report.md").write_text(render_markdown(content))
@@ -89,6 +99,7 @@ def build_report(
         sequences = sample_sequences(primary, sample_count)
         tracks, track_notes = mlflow_io.load_samples(client, representatives(runs), sequences, Path(downloads))
         history, loss_notes = mlflow_io.training_histories(client, runs)
+        history = pd.concat([history, beta_free_scores(history)], ignore_index=True)
         errors = mlflow_io.all_sequence_errors(client, runs, Path(downloads))
         curves = mlflow_io.logged_curves(client, runs)
     notes = (
@@ -98,6 +109,19 @@ def build_report(
         + track_notes
     )
     seed_summary = seed_statistics(summary.set_index("method"), runs, metric_columns(lengths))
+    uncertainty = uncertainty_tables(primary, runs, lengths, reference_length_mm)
+    cameras = camera_table(primary, runs, lengths)
+    reference = uncertainty.length_mm
+    relative = (
+        relative_to_baseline(
+            cameras,
+            runs,
+            "camera",
+            {"t": curve_column("rpe_t_rmse", reference), "r": curve_column("rpe_r_rmse", reference)},
+        )
+        if reference is not None
+        else None
+    )
     content = ReportContent(
         study=study,
         experiment=experiment,
@@ -115,6 +139,10 @@ def build_report(
         machine=describe_machine(),
         seed_summary=seed_summary,
         seed_ate=seed_statistics(ate, runs, list(ate.columns)),
+        cameras=cameras,
+        camera_relative=relative,
+        uncertainty=uncertainty,
+        overfit=overfitting(history),
     )
     draw = figure_drawer(primary, runs, lengths, tracks, sequences, history, dpi)
     write_folder_atomically(out_dir, lambda built: _write_files(built, frame, history, draw, content))
@@ -128,6 +156,7 @@ def build_report(
         lengths_mm=lengths,
         notes=loss_notes + notes,
         seed_summary=seed_summary,
+        uncertainty=uncertainty,
     )
     if log_to_mlflow:
         try:

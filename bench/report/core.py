@@ -17,9 +17,14 @@ TRADITIONAL_KINDS = ("slam", "import")
 METHOD_ORDER = ("realEndoVO", "simEndoVO", "GoogLeNet", "ResNet50", "ORB-SLAM3", "zero_motion", "constant_velocity")
 REFERENCE_METHOD = "realEndoVO"  # the learned method drawn next to the traditional ones, as in the paper
 CLASS_ORDER = ("slow", "scan", "sharp")
+# the data's camera names (conf/camera/*.yaml, column `camera` of metrics.csv) -> how the report prints them
+CAMERA_NAMES = {
+    "naneye": "NanEye",
+    "misumi_v3506": "Misumi V3506",
+    "misumi_v5506": "Misumi V5506",
+    "potensic_mini": "Potensic",
+}
 MISSING = "–"
-LOSS_METRICS = (schema.TRAIN_LOSS, schema.VAL_LOSS, schema.VAL_LOSS_T, schema.VAL_LOSS_Q)  # read from training runs
-PLOTTED_LOSSES = {schema.TRAIN_LOSS: "training", schema.VAL_LOSS: "validation"}
 
 
 class ReportError(Exception):
@@ -151,3 +156,14 @@ def format_value(x: Any, digits: int = 2) -> str:
 
 def class_rank(name: str) -> tuple[int, str]:
     return (CLASS_ORDER.index(name) if name in CLASS_ORDER else len(CLASS_ORDER), name)
+
+
+def camera_rank(name: str) -> tuple[int, str]:
+    """Cameras in CAMERA_NAMES order, others after them by name."""
+    order = list(CAMERA_NAMES)
+    return (order.index(name) if name in order else len(order), name)
+
+
+def camera_name(name: str) -> str:
+    """A camera as the report prints it (`misumi_v3506` -> `Misumi V3506`); unknown ones as the data names them."""
+    return CAMERA_NAMES.get(name, name)

@@ -1,5 +1,6 @@
 """The report's seaborn/matplotlib figures (headless, Agg): error against trajectory length (all methods, the
-traditional ones, per trajectory class), sample trajectories (top view) and the training loss curves.
+traditional ones, per trajectory class, per camera), sample trajectories (top view) and the training curves
+(translation and rotation parts of the loss, beta-free score).
 
 One line per method: a method evaluated with several training seeds is drawn as the mean over its seeds with
 a band of ± one standard deviation (seaborn's errorbar="sd"), its sample trajectories as its smallest seed's."""
@@ -14,15 +15,17 @@ from typing import Any
 import pandas as pd
 
 from bench.report.core import (
-    PLOTTED_LOSSES,
     REFERENCE_METHOD,
     MethodRun,
     SampleTrack,
+    camera_name,
+    camera_rank,
     class_rank,
     representatives,
     seed_groups,
 )
-from bench.report.tables import at_lengths
+from bench.report.losses import PARTS, SCORE, Part, curves, part_curves
+from bench.report.tables import at_lengths, curves_by
 from endovo.evaluate import error_vs_length
 
 KIND_STYLES = {"learned": ("", "o"), "slam": ((4, 2), "s"), "import": ((4, 1, 1, 1), "D"), "trivial": ((1, 1.5), "X")}
@@ -132,46 +135,41 @@ def plot_error_vs_length(
         _save(fig, path, dpi)
 
 
-def plot_error_vs_length_by_class(
+def plot_error_vs_length_by_group(
     curves: pd.DataFrame,
     runs: Sequence[MethodRun],
     colours: dict[str, Any],
     path: Path,
     dpi: int,
     labels: dict[str, str] | None = None,
+    column: str = "trajectory_class",
+    rank: Callable[[str], tuple[int, str]] = class_rank,
+    name: Callable[[str], str] = str,
 ) -> bool:
-    """Translation (top) and rotation (bottom) RMSE against length, one column per trajectory class."""
+    """Translation (top) and rotation (bottom) RMSE against length, one column per group of `column` (a
+    trajectory class, or a camera); `curves`: tables.curves_by of that column."""
     import seaborn as sns
 
     plt = _pyplot()
-    classed = curves[curves["trajectory_class"] != "all"]
-    classes = sorted(classed["trajectory_class"].unique(), key=class_rank)
-    if not classes:
+    grouped = curves[curves[column] != "all"]
+    groups = sorted(grouped[column].unique(), key=rank)
+    if not groups:
         return False
     with sns.axes_style("whitegrid"):
         fig, axes = plt.subplots(
-            2, len(classes), figsize=(4 * len(classes) + 2.5, 7), squeeze=False, sharey="row", layout="constrained"
+            2, len(groups), figsize=(4 * len(groups) + 2.5, 7), squeeze=False, sharey="row", layout="constrained"
         )
-        for j, name in enumerate(classes):
-            rows = classed[classed["trajectory_class"] == name]
-            _curve_panel(
-                axes[0, j],
-                rows[rows["metric"] == "rpe_t_rmse"],
-                runs,
-                colours,
-                "translation RMSE (mm)",
-                f"{name}: translation",
-                labels,
-            )
-            _curve_panel(
-                axes[1, j],
-                rows[rows["metric"] == "rpe_r_rmse"],
-                runs,
-                colours,
-                "rotation RMSE (deg)",
-                f"{name}: rotation",
-                labels,
-            )
+        for j, group in enumerate(groups):
+            rows = grouped[grouped[column] == group]
+            for i, (metric, ylabel, part) in enumerate(
+                (
+                    ("rpe_t_rmse", "translation RMSE (mm)", "translation"),
+                    ("rpe_r_rmse", "rotation RMSE (deg)", "rotation"),
+                )
+            ):
+                _curve_panel(
+                    axes[i, j], rows[rows["metric"] == metric], runs, colours, ylabel, f"{name(group)}: {part}", labels
+                )
             axes[0, j].set_xlabel("")
         _shared_legend(fig, axes.ravel())
         _save(fig, path, dpi)
@@ -225,38 +223,84 @@ def plot_trajectories(
     return True
 
 
+SPLIT_COLOURS = {"training": "tab:blue", "validation": "tab:orange"}
+LEVEL_LABEL = "mean motion (validation)"
+
+
+def _integer_epochs(ax: Any) -> None:
+    from matplotlib.ticker import MaxNLocator
+
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+
+
+def _loss_panel(ax: Any, history: pd.DataFrame, method: str, part: Part) -> None:
+    """One part of the loss of one method, training and validation per epoch (seeds: mean, band ± sd), relative
+    to the validation loss of predicting the training set's mean motion (losses.part_curves): the dashed line
+    at 1. Runs without that level are drawn as logged, without the line."""
+    import seaborn as sns
+
+    rows, relative = part_curves(history, method, part)
+    if not rows.empty:
+        order = [s for s in SPLIT_COLOURS if s in set(rows["split"])]
+        sns.lineplot(
+            data=rows.astype({"epoch": int}),
+            x="epoch",
+            y="value",
+            hue="split",
+            hue_order=order,
+            palette=SPLIT_COLOURS,
+            marker="o",
+            errorbar="sd",
+            ax=ax,
+        )
+    if relative:
+        ax.axhline(1.0, color="grey", linestyle="--", linewidth=1.2, label=LEVEL_LABEL)
+    ylabel = f"{part.name} loss / mean motion's" if relative else f"{part.name} loss (no mean-motion level logged)"
+    ax.set(xlabel="epoch", ylabel=ylabel, title=f"{method}: {part.name}")
+    _integer_epochs(ax)
+
+
+def _score_panel(ax: Any, history: pd.DataFrame, method: str) -> None:
+    """The beta-free validation score per epoch (seeds: mean, band ± sd), and 2, the mean-motion predictor's."""
+    import seaborn as sns
+
+    rows = curves(history, SCORE)
+    rows = rows[rows["method"] == method].astype({"epoch": int}).assign(split="validation")
+    if not rows.empty:
+        sns.lineplot(
+            data=rows, x="epoch", y="value", hue="split", palette=SPLIT_COLOURS, marker="o", errorbar="sd", ax=ax
+        )
+        ax.axhline(2.0, color="grey", linestyle="--", linewidth=1.2, label=LEVEL_LABEL)
+    ax.set(xlabel="epoch", ylabel="val_t / mm_t + val_q / mm_q", title=f"{method}: beta-free score")
+    _integer_epochs(ax)
+
+
 def plot_loss_curves(
     history: pd.DataFrame, runs: Sequence[MethodRun], path: Path, dpi: int, titles: dict[str, str] | None = None
 ) -> bool:
-    """Training and validation loss per epoch of each learned method (the paper's fig:loss_goodfit); several
-    training runs of a method (its seeds): their mean, band ± sd."""
+    """Per learned method (a row): the translation and the rotation part of the loss, training and validation,
+    each relative to its mean-motion level (1, dashed), and the beta-free score (bench.report.losses: the
+    beta-weighted total leaps when beta=auto changes beta after epoch 1). Several training runs of a method (its
+    seeds): their mean, band ± sd. `history`: the training histories with the computed score rows."""
     import seaborn as sns
 
     plt = _pyplot()
-    shown = history[history["metric"].isin(list(PLOTTED_LOSSES))]
-    methods = [r.method for r in runs if r.method in set(shown["method"])]
+    drawn = history[history["metric"].isin([p.val for p in PARTS])]
+    methods = list(dict.fromkeys(r.method for r in runs if r.method in set(drawn["method"])))
     if not methods:
         return False
     with sns.axes_style("whitegrid"):
         fig, axes = plt.subplots(
-            1, len(methods), figsize=(4.5 * len(methods) + 1.5, 3.8), squeeze=False, layout="constrained"
+            len(methods), 3, figsize=(15, 3.4 * len(methods) + 0.6), squeeze=False, layout="constrained"
         )
-        for ax, method in zip(axes[0], methods):
-            rows = shown[shown["method"] == method].assign(split=lambda d: d["metric"].map(PLOTTED_LOSSES))
-            sns.lineplot(
-                data=rows,
-                x="epoch",
-                y="value",
-                hue="split",
-                hue_order=list(PLOTTED_LOSSES.values()),
-                marker="o",
-                errorbar="sd",
-                ax=ax,
-            )
-            if (rows["value"] > 0).all():
-                ax.set_yscale("log")
-            ax.set(xlabel="epoch", ylabel="loss", title=(titles or {}).get(method, method))
-        _shared_legend(fig, axes[0])
+        for row, method in zip(axes, methods):
+            for ax, part in zip(row, PARTS):
+                _loss_panel(ax, history, method, part)
+            _score_panel(row[2], history, method)
+            title = (titles or {}).get(method, method)
+            for ax in row:
+                ax.set_title(ax.get_title().replace(f"{method}:", f"{title}:", 1))
+        _shared_legend(fig, axes.ravel())
         _save(fig, path, dpi)
     return True
 
@@ -309,7 +353,8 @@ def figure_drawer(
     curve_names, track_names = _legend_names(runs)
     selected = at_lengths(primary, lengths)
     overall = _by_method(error_vs_length(selected), runs)
-    by_class = _by_method(error_vs_length(selected[selected["trajectory_class"].notna()], per_class=True), runs)
+    by_class = _by_method(curves_by(selected, "trajectory_class"), runs)
+    by_camera = _by_method(curves_by(selected, "camera"), runs)
     classes = primary.drop_duplicates("sequence").set_index("sequence")["trajectory_class"].dropna().to_dict()
     learned = [r for r in methods if r.kind == "learned"]
     trad = traditional_runs(methods)
@@ -337,10 +382,22 @@ def figure_drawer(
                 curve_names,
             )
             written.append("error_vs_length_trad.png")
-        if plot_error_vs_length_by_class(
+        if plot_error_vs_length_by_group(
             by_class, methods, colours, folder / "error_vs_length_by_class.png", dpi, curve_names
         ):
             written.append("error_vs_length_by_class.png")
+        if plot_error_vs_length_by_group(
+            by_camera,
+            methods,
+            colours,
+            folder / "error_vs_length_by_camera.png",
+            dpi,
+            curve_names,
+            "camera",
+            camera_rank,
+            camera_name,
+        ):
+            written.append("error_vs_length_by_camera.png")
         for name, group, title in (
             ("trajectories.png", learned, "learned methods"),
             ("trajectories_trad.png", trad, "traditional and trivial methods"),

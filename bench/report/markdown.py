@@ -11,11 +11,22 @@ from typing import Any
 import pandas as pd
 
 from bench import schema
-from bench.report.core import MISSING, MethodRun, finite, format_value, multi_seed, seed_groups
+from bench.report.core import (
+    MISSING,
+    MethodRun,
+    camera_name,
+    finite,
+    format_value,
+    multi_seed,
+    seed_groups,
+)
+from bench.report.losses import overfitting_sentence
 from bench.report.stats import SIGNIFICANCE
 from bench.report.tables import curve_column, metric_columns
+from bench.report.uncertainty import HEADLINE, Uncertainty, describe_method
 
 COMPARISON_HEADING = "Learned models (and SLAM) against the trivial baselines"
+UNCERTAINTY_HEADING = "Uncertainty over test sequences"
 
 
 def markdown_table(header: list[str], rows: list[list[str]]) -> list[str]:
@@ -154,16 +165,150 @@ def seeds_markdown(runs: Sequence[MethodRun]) -> list[str]:
     return lines
 
 
+def group_markdown(
+    table: pd.DataFrame, lengths: Sequence[float], column: str, title: str, name: Any = str
+) -> list[str]:
+    """A per-group table (tables.group_table): per trajectory class, or per camera."""
+    header = ["Method", title, "Sequences"] + _metric_header(lengths)
+    rows = [
+        [row["method"], name(row[column]), str(int(row["sequences"]))] + _metric_cells(row, lengths)
+        for _, row in table.iterrows()
+    ]
+    return markdown_table(header, rows)
+
+
 def class_markdown(table: pd.DataFrame, lengths: Sequence[float]) -> list[str]:
     """The per-trajectory-class table."""
     if table.empty:
         return ["No sequence has a trajectory class."]
-    header = ["Method", "Class", "Sequences"] + _metric_header(lengths)
-    rows = [
-        [row["method"], row["trajectory_class"], str(int(row["sequences"]))] + _metric_cells(row, lengths)
-        for _, row in table.iterrows()
+    return group_markdown(table, lengths, "trajectory_class", "Class")
+
+
+def camera_markdown(
+    table: pd.DataFrame, lengths: Sequence[float], relative: pd.DataFrame, length_mm: float | None
+) -> list[str]:
+    """The per-camera table and, when zero_motion is in the study, each learned method's RPE at the reference
+    length relative to zero_motion's on the same camera (tables.relative_to_baseline of translation and
+    rotation, columns `t` and `r`), with the camera where that ratio is lowest and highest."""
+    if table.empty:
+        return ["No sequence has a camera."]
+    lines = group_markdown(table, lengths, "camera", "Camera", camera_name)
+    if relative.empty or length_mm is None:
+        return lines
+    cameras = list(dict.fromkeys(relative["camera"]))
+    header = ["Method"] + [camera_name(c) for c in cameras]
+    rows, findings = [], []
+    for method, part in relative.groupby("method", sort=False):
+        cells = part.set_index("camera")
+        seeds = int(part["seeds"].iloc[0])
+        label = f"{method} (mean of {seeds} seeds)" if seeds > 1 else method
+        rows.append(
+            [label]
+            + [
+                f"{format_value(cells.loc[c, 't'])} / {format_value(cells.loc[c, 'r'])}"
+                if c in cells.index
+                else MISSING
+                for c in cameras
+            ]
+        )
+        t = cells["t"].dropna()
+        if len(t) > 1 and t.max() - t.min() >= 0.005:
+            findings.append(
+                f"{method} lowest on {camera_name(t.idxmin())} ({t.min():.2f}), highest on "
+                f"{camera_name(t.idxmax())} ({t.max():.2f})"
+            )
+        elif len(t) > 1:
+            findings.append(f"{method} the same on every camera ({t.mean():.2f})")
+    lines += [
+        "",
+        f"RPE at {length_mm:g} mm (the reference length) relative to zero_motion's on the same camera, "
+        "translation / rotation (below 1: lower error than standing still on that camera; a method with "
+        "several seeds: its mean over seeds):",
+        "",
+    ] + markdown_table(header, rows)
+    if findings:
+        lines += ["", "Translation ratio by camera: " + "; ".join(findings) + "."]
+    return lines
+
+
+def interval_cell(estimate: Any, low: Any, high: Any, signed: bool = False) -> str:
+    """`mean [low, high]`, two decimals, or two significant digits when every number rounds to 0.00 there (a
+    method that predicts almost exactly what zero_motion does); `[–]` when there is no interval (one sequence)."""
+    if not finite(estimate):
+        return MISSING
+    tiny = all(abs(float(x)) < 0.005 for x in (estimate, low, high) if finite(x)) and float(estimate) != 0.0
+    spec = ("+" if signed else "") + (".2g" if tiny else ".2f")
+    bounds = f"[{float(low):{spec}}, {float(high):{spec}}]" if finite(low) and finite(high) else f"[{MISSING}]"
+    return f"{float(estimate):{spec}} {bounds}"
+
+
+def _interval_header(length_mm: float | None, prefix: str = "") -> list[str]:
+    names = {"ate_rmse": "ATE RMSE", "rpe_t_rmse": "RPE t", "rpe_r_rmse": "RPE r"}
+    return [
+        f"{prefix}{names[m]}{f' @{length_mm:g} mm' if at and length_mm is not None else ''} ({unit})"
+        for m, unit, at in HEADLINE
+        if not at or length_mm is not None
     ]
-    return markdown_table(header, rows)
+
+
+def _counts(rows: pd.DataFrame) -> str:
+    """Sequences used per metric (and NaN ones dropped): one value when all metrics agree."""
+    cells = [f"{int(r.sequences)}" + (f" ({int(r.dropped)} dropped)" if r.dropped else "") for r in rows.itertuples()]
+    return cells[0] if len(set(cells)) == 1 else " / ".join(cells)
+
+
+def _excludes_zero(rows: pd.DataFrame) -> str:
+    """Where the interval of a difference lies wholly below or above 0."""
+    short = {"ate_rmse": "ATE", "rpe_t_rmse": "RPE t", "rpe_r_rmse": "RPE r"}
+    said = [
+        f"{short[r.metric]} {'lower' if r.high < 0 else 'higher'}"
+        for r in rows.itertuples()
+        if finite(r.low) and finite(r.high) and (r.high < 0 or r.low > 0)
+    ]
+    return ", ".join(said) or "none"
+
+
+def uncertainty_markdown(u: Uncertainty) -> list[str]:
+    """The Uncertainty section: the mean [interval] of each entry and metric, the paired differences, and
+    exactly how the intervals are computed."""
+    order = [m for m, _, at in HEADLINE if not at or u.length_mm is not None]
+    lines = [describe_method(u), ""]
+    rows = []
+    for label, part in u.means.groupby("method", sort=False):
+        part = part.set_index("metric").reindex(order)
+        rows.append(
+            [str(label), str(part["alignment"].iloc[0])]
+            + [interval_cell(r.estimate, r.low, r.high) for r in part.itertuples()]
+            + [_counts(part)]
+        )
+    lines += markdown_table(["Method", "Alignment", *_interval_header(u.length_mm), "Sequences"], rows)
+    if u.differences.empty:
+        lines += ["", "No learned method to compare with zero_motion or realEndoVO."]
+    else:
+        lines += [
+            "",
+            "Mean difference, method − reference (negative: the method's error is lower), paired over the test "
+            "sequences; each seed of a method against the reference's run of the same training seed (zero_motion "
+            "has none: its single run):",
+            "",
+        ]
+        rows = []
+        for (label, against), part in u.differences.groupby(["method", "against"], sort=False):
+            part = part.set_index("metric").reindex(order)
+            rows.append(
+                [str(label), str(against)]
+                + [interval_cell(r.estimate, r.low, r.high, signed=True) for r in part.itertuples()]
+                + [_counts(part), _excludes_zero(part.reset_index())]
+            )
+        header = [
+            "Method",
+            "Against",
+            *_interval_header(u.length_mm, "Δ "),
+            "Sequences (paired)",
+            "Interval excludes 0",
+        ]
+        lines += markdown_table(header, rows)
+    return lines + [f"- {why}" for why in u.skipped]
 
 
 def _utc(ms: int | None) -> str:
@@ -233,11 +378,40 @@ class ReportContent:
     machine: dict[str, Any]
     seed_summary: pd.DataFrame | None = None  # tables.seed_statistics of `summary`
     seed_ate: pd.DataFrame | None = None  # tables.seed_statistics of `ate`
+    cameras: pd.DataFrame | None = None  # tables.camera_table
+    camera_relative: pd.DataFrame | None = None  # tables.relative_to_baseline of `cameras` (columns t, r)
+    uncertainty: Uncertainty | None = None
+    overfit: pd.DataFrame | None = None  # losses.overfitting of the training histories
 
 
-def training_markdown(runs: Sequence[MethodRun], loss_notes: Sequence[str]) -> list[str]:
-    """Which learned methods' loss curves are drawn (several seeds: their mean, band ± sd), and why the others
-    are not."""
+def overfitting_markdown(table: pd.DataFrame) -> list[str]:
+    """Per training run: where each validation part was best, how far below the mean-motion level, and how
+    far it rose from there by the last epoch (bench.report.losses.overfitting); then the computed sentence."""
+    if table.empty:
+        return []
+    header = ["Method", "Seed", "Training run"] + [
+        f"{p}: {what}" for p in ("translation", "rotation") for what in ("best epoch", "best / mean motion", "rise")
+    ]
+    rows = []
+    for (method, seed, run_id), part in table.groupby(["method", "seed", "training_run_id"], sort=False):
+        cells = part.set_index("part")
+        row = [str(method), str(seed) or MISSING, f"`{str(run_id)[:8]}`"]
+        for name in ("translation", "rotation"):
+            if name in cells.index:
+                r = cells.loc[name]
+                row += [f"{int(r['best_epoch'])} of {int(r['last_epoch'])}", format_value(r["best_vs_mean_motion"], 3)]
+                row.append(format_value(r["rise"], 3))
+            else:
+                row += [MISSING] * 3
+        rows.append(row)
+    return ["", *markdown_table(header, rows), "", overfitting_sentence(table)]
+
+
+def training_markdown(
+    runs: Sequence[MethodRun], loss_notes: Sequence[str], overfit: pd.DataFrame | None = None
+) -> list[str]:
+    """Which learned methods' training curves are drawn (several seeds: their mean, band ± sd), why the others
+    are not, and what the validation curves say about over-fitting (`overfit`: losses.overfitting)."""
     learned = [r for r in runs if r.kind == "learned"]
     if not learned:
         return ["No learned method in this study, so there are no loss curves."]
@@ -251,11 +425,21 @@ def training_markdown(runs: Sequence[MethodRun], loss_notes: Sequence[str]) -> l
         for m, g in drawn.items()
     ]
     lines = [
-        f"- Training and validation loss per epoch of {', '.join(names)}: `loss_curves.png` (data: `loss_curves.csv`)."
+        f"- Training curves of {', '.join(names)}: `loss_curves.png` (data: `loss_curves.csv`). Per method, the "
+        "translation part of the loss (train/loss_t, val/loss_t) and the rotation part (train/loss_q, "
+        "val/loss_q), each divided by its training run's validation loss of always predicting the training "
+        "set's mean motion (val/mean_motion_loss_t, _q), so that the mean-motion level is the dashed line at 1 "
+        "and seeds, whose validation sets differ, average to something (the training curve is divided by the "
+        "same level, so its band also carries the spread of the seeds' levels); and the beta-free score val_t / "
+        "mean_motion_t + val_q / mean_motion_q (2 = the mean-motion predictor; under loss.beta=auto it is "
+        "val/selection_score, what early stopping compares). The beta-weighted total is not drawn: under "
+        "beta=auto beta changes after the first epoch, so the total leaps at epoch 2 without the fit getting "
+        "worse."
         if drawn
         else "- No learned method has a training run with losses."
     ]
-    return lines + [f"- {note}" for note in loss_notes]
+    lines += [f"- {note}" for note in loss_notes]
+    return lines + (overfitting_markdown(overfit) if overfit is not None else [])
 
 
 def comparison_markdown(blocks: Sequence[tuple[str | None, list[str]]]) -> list[str]:
@@ -286,7 +470,12 @@ def render_markdown(c: ReportContent) -> str:
     ]
     lines += summary_markdown(c.summary, c.lengths, c.seed_summary) + ate_markdown(c.ate, c.seed_ate, c.runs)
     lines += ["", "## Seeds", ""] + seeds_markdown(c.runs) + ["", "## By trajectory class", ""]
-    lines += class_markdown(c.classes, c.lengths) + ["", f"## {COMPARISON_HEADING}", ""]
+    lines += class_markdown(c.classes, c.lengths)
+    if c.cameras is not None:
+        relative = c.camera_relative if c.camera_relative is not None else pd.DataFrame()
+        length = c.uncertainty.length_mm if c.uncertainty is not None else None
+        lines += ["", "## By camera", ""] + camera_markdown(c.cameras, c.lengths, relative, length)
+    lines += ["", f"## {COMPARISON_HEADING}", ""]
     lines += [
         f"Each comparison uses the evaluated path length nearest {c.reference_mm:g} mm "
         "(`reference_length_mm`) at which both methods have values; a method beats a baseline when its "
@@ -298,8 +487,10 @@ def render_markdown(c: ReportContent) -> str:
         "evaluated per training seed is judged on each seed.",
         "",
     ]
-    lines += comparison_markdown(c.comparison) + ["", "## Training", ""]
-    lines += training_markdown(c.runs, c.loss_notes)
+    lines += comparison_markdown(c.comparison)
+    if c.uncertainty is not None:
+        lines += ["", f"## {UNCERTAINTY_HEADING}", ""] + uncertainty_markdown(c.uncertainty)
+    lines += ["", "## Training", ""] + training_markdown(c.runs, c.loss_notes, c.overfit)
     lines += ["", "## Figures", ""] + [f"![{name}]({name})" for name in c.figures] + ["", "## Provenance", ""]
     lines += provenance_markdown(c.runs, c.machine) + ["", "## Notes", ""]
     lines += [f"- {note}" for note in c.notes] or [

@@ -18,14 +18,13 @@ from mlflow.tracking import MlflowClient
 
 from bench import schema
 from bench.report.core import (
-    LOSS_METRICS,
-    PLOTTED_LOSSES,
     MethodRun,
     ReportError,
     SampleTrack,
     describe,
     latest_runs,
 )
+from bench.report.losses import EPOCH_METRICS, LEVEL_METRICS
 from bench.report.tables import LOGGED_CURVES, REPORT_COLUMNS, read_metrics_csv, sort_frame
 from bench.tracking import tracked_run
 from endovo.data.errors import DatasetError
@@ -235,25 +234,30 @@ def logged_curves(client: MlflowClient, runs: Iterable[MethodRun]) -> dict[str, 
 
 
 def training_history(client: MlflowClient, run: MethodRun) -> tuple[pd.DataFrame | None, str | None]:
-    """Per-epoch losses of a learned method's training run, or why there are none."""
+    """Per-epoch losses (bench.report.losses.EPOCH_METRICS, step = epoch) of a learned method's training run,
+    with its mean-motion levels (LEVEL_METRICS, logged once: empty epoch), or why there are none."""
     run_id = run.training_run_id
     if run_id is None:
         return None, f"{run.label}: the evaluation run has no {schema.TAG_TRAINING_RUN_ID} tag; loss curve skipped"
     try:
-        client.get_run(run_id)
-        histories = {key: client.get_metric_history(run_id, key) for key in LOSS_METRICS}
+        final = client.get_run(run_id).data.metrics
+        histories = {key: client.get_metric_history(run_id, key) for key in EPOCH_METRICS}
     except MlflowException:
         return None, f"{run.label}: training run {run_id} is not in the tracking store; loss curve skipped"
-    rows = [
+    rows: list[tuple[Any, ...]] = [
         (run.method, run.seed or "", run_id, key, int(m.step), float(m.value))
         for key, history in histories.items()
         for m in history
     ]
-    if not any(row[3] in PLOTTED_LOSSES for row in rows):
+    if not any(row[3] in (schema.VAL_LOSS_T, schema.VAL_LOSS_Q) for row in rows):
         return None, (
-            f"{run.label}: training run {run_id} logged no {schema.TRAIN_LOSS} or {schema.VAL_LOSS}; loss curve skipped"
+            f"{run.label}: training run {run_id} logged no {schema.VAL_LOSS_T} or {schema.VAL_LOSS_Q}; "
+            "loss curve skipped"
         )
-    frame = pd.DataFrame(rows, columns=HISTORY_COLUMNS)
+    rows += [
+        (run.method, run.seed or "", run_id, key, None, float(final[key])) for key in LEVEL_METRICS if key in final
+    ]
+    frame = pd.DataFrame(rows, columns=HISTORY_COLUMNS).astype({"epoch": "Int64"})
     return frame.sort_values(["metric", "epoch"], kind="mergesort").reset_index(drop=True), None
 
 
@@ -268,7 +272,9 @@ def training_histories(client: MlflowClient, runs: Sequence[MethodRun]) -> tuple
             frames.append(frame)
         if note:
             notes.append(note)
-    return (pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=HISTORY_COLUMNS)), notes
+    if not frames:
+        return pd.DataFrame(columns=HISTORY_COLUMNS).astype({"epoch": "Int64", "value": "float64"}), notes
+    return pd.concat(frames, ignore_index=True), notes
 
 
 # --- the report run -----------------------------------------------------------------------------------------------

@@ -10,7 +10,7 @@ sample standard deviation over its seeds (`seed_statistics`).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -20,11 +20,14 @@ from bench import schema
 from bench.report.core import (
     MethodRun,
     ReportError,
+    camera_rank,
     class_rank,
     describe,
     entry_label,
+    finite,
     multi_seed,
     run_sort_key,
+    seed_groups,
     seed_rank,
 )
 from endovo.evaluate import FRAME_COLUMNS, error_vs_length
@@ -207,22 +210,74 @@ def ate_by_alignment(frame: pd.DataFrame, runs: Sequence[MethodRun]) -> pd.DataF
     return ate.reindex(index=[r.label for r in runs], columns=columns)
 
 
-def class_table(frame: pd.DataFrame, runs: Sequence[MethodRun], lengths: Sequence[float]) -> pd.DataFrame:
-    """One row per (method, trajectory class) under the method's own alignment: ATE and RPE means."""
-    primary = primary_rows(frame, runs)
-    classed = primary[primary["trajectory_class"].notna()]
-    if classed.empty:
-        return pd.DataFrame()
-    keys = ["method", "trajectory_class"]
-    curves = error_vs_length(at_lengths(classed, lengths), per_class=True)
+def curves_by(frame: pd.DataFrame, column: str) -> pd.DataFrame:
+    """endovo.evaluate.error_vs_length per value of `column` (`trajectory_class` or `camera`), without the
+    overall rows and only for rows that have a value there; the result names the group by `column`."""
+    rows = frame[frame[column].notna()]
+    if column != "trajectory_class":
+        rows = rows.drop(columns="trajectory_class").rename(columns={column: "trajectory_class"})
+    curves = error_vs_length(rows, per_class=True)
     curves = curves[curves["trajectory_class"] != "all"]
-    table = _scalar_means(classed, keys).join(_curve_columns(curves, keys, lengths)).reset_index()
+    return curves.rename(columns={"trajectory_class": column}) if column != "trajectory_class" else curves
+
+
+def group_table(
+    frame: pd.DataFrame,
+    runs: Sequence[MethodRun],
+    lengths: Sequence[float],
+    column: str,
+    rank: Callable[[str], tuple[int, str]],
+) -> pd.DataFrame:
+    """One row per (method, value of `column`) under the method's own alignment: ATE and RPE means over that
+    group's sequences, in report order of the methods and `rank` order of the groups."""
+    primary = primary_rows(frame, runs)
+    grouped = primary[primary[column].notna()]
+    if grouped.empty:
+        return pd.DataFrame()
+    keys = ["method", column]
+    curves = curves_by(at_lengths(grouped, lengths), column)
+    table = _scalar_means(grouped, keys).join(_curve_columns(curves, keys, lengths)).reset_index()
     order = {run.label: run_sort_key(run) for run in runs}
     unknown = ((9, 9, ""), (0, 0.0, ""))
-    table["_order"] = [
-        (order.get(m, unknown), class_rank(c)) for m, c in zip(table["method"], table["trajectory_class"])
-    ]
+    table["_order"] = [(order.get(m, unknown), rank(c)) for m, c in zip(table["method"], table[column])]
     return table.sort_values("_order").drop(columns="_order").reset_index(drop=True)
+
+
+def class_table(frame: pd.DataFrame, runs: Sequence[MethodRun], lengths: Sequence[float]) -> pd.DataFrame:
+    """One row per (method, trajectory class) under the method's own alignment: ATE and RPE means."""
+    return group_table(frame, runs, lengths, "trajectory_class", class_rank)
+
+
+def camera_table(frame: pd.DataFrame, runs: Sequence[MethodRun], lengths: Sequence[float]) -> pd.DataFrame:
+    """One row per (method, camera) under the method's own alignment: ATE and RPE means (which camera a method
+    fails on)."""
+    return group_table(frame, runs, lengths, "camera", camera_rank)
+
+
+def relative_to_baseline(
+    table: pd.DataFrame, runs: Sequence[MethodRun], column: str, values: dict[str, str], baseline: str = "zero_motion"
+) -> pd.DataFrame:
+    """Per learned method (its seeds averaged) and group of `column` (a group_table): for each `values` item
+    (output name -> table column), the mean over its seeds divided by the baseline's in the same group (below
+    1: lower error than the baseline there). Columns: method, `column`, the output names, seeds."""
+    columns = ["method", column, *values, "seeds"]
+    if table.empty or baseline not in set(table["method"]):
+        return pd.DataFrame(columns=columns)
+    base = table[table["method"] == baseline].set_index(column)
+    rows = []
+    for method, group in seed_groups(runs).items():
+        if group[0].kind != "learned":
+            continue
+        part = table[table["method"].isin([r.label for r in group])]
+        for name, rows_of_group in part.groupby(column, sort=False):
+            if name not in base.index:
+                continue
+            row: dict[str, object] = {"method": method, column: name, "seeds": len(group)}
+            for out, value in values.items():
+                mean, reference = rows_of_group[value].astype(float).mean(), base.loc[name, value]
+                row[out] = float(mean) / float(reference) if finite(reference) and float(reference) > 0 else math.nan
+            rows.append(row)
+    return pd.DataFrame(rows, columns=columns)
 
 
 def sample_sequences(frame: pd.DataFrame, count: int) -> list[str]:
