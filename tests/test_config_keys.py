@@ -70,10 +70,11 @@ def test_another_methods_budget_leaves_realendovo_training_key_alone() -> None:
 def test_the_profiles_endovo_width_reaches_the_model_and_its_key_only() -> None:
     """profile.endovo.lstm_hidden sizes EndoVO's LSTM (the model config, hence the training key) and nothing
     else: the CNN regressors' configs do not read it; a profile without it keeps the paper's 1000."""
-    narrow = ["profile=cpu", "profile.endovo.lstm_hidden=256"]
-    assert compose_config("train", ["profile=cpu", "experiment=real_endovo"]).model.lstm_hidden == 1000
-    assert compose_config("train", [*narrow, "experiment=real_endovo"]).model.lstm_hidden == 256
+    narrow = ["profile=cpu", "profile.endovo.lstm_hidden=64"]
+    assert compose_config("train", ["profile=cpu", "experiment=real_endovo"]).model.lstm_hidden == 256
+    assert compose_config("train", [*narrow, "experiment=real_endovo"]).model.lstm_hidden == 64
     assert compose_config("train", ["profile=smoke", "experiment=real_endovo"]).model.lstm_hidden == 1000
-    assert realendovo_key(("profile.endovo.lstm_hidden", 256)) != realendovo_key()
+    assert compose_config("train", ["profile=paper", "experiment=real_endovo"]).model.lstm_hidden == 1000
+    assert realendovo_key(("profile.endovo.lstm_hidden", 64)) != realendovo_key()
     googlenet, googlenet_narrow = (compose_config("train", [*o, "experiment=googlenet"]) for o in (narrow[:1], narrow))
     assert training_key(googlenet) == training_key(googlenet_narrow)

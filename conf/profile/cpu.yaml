@@ -14,13 +14,14 @@ phantom:
   organs: 1
   frames_per_pair: 1200
 endovo:                   # EndoVO's own size at this profile (conf/model/endovo.yaml reads it; omitted: the paper's)
-  lstm_hidden: 1000       # the paper's 2 x 1000 units; 256 trains 1.6x the pairs/s here (README: "Training budget")
+  lstm_hidden: 256        # not the paper's 2 x 1000: 256 units train 2.0-2.5x the pairs/s here, so 32 epochs cost
+                          # about what 16 of the paper's width did, and meet every verdict on 3 seeds (README)
 train:
   image_size: [64, 64]
   window: 6
   stride: 5
   batch_size: 16
-  epochs: 16              # with make reproduce's three seeds inside 90 minutes on 2 cores (README)
+  epochs: 32              # with make reproduce's three seeds inside 90 minutes on 2 cores (README)
   learning_rate: 3.0e-4   # Adam's initial rate; the paper's 1e-3 learned less in 24 epochs here (README ablations)
   windows_per_epoch: 800
   val_windows: 160
@@ -31,6 +32,6 @@ evaluation:               # endovo-evaluate at this profile
 reproduce:                # make reproduce (and the evaluation's seed list)
   seeds: [0, 1, 2]        # every learned method is trained and evaluated once per seed
   budgets:                # per-experiment training overrides on top of `train` (logged as overrides): every
-                          # method gets about the same training wall-clock as realEndoVO's 16 epochs here
+                          # method gets about the same training wall-clock as realEndoVO's 32 epochs here
     googlenet: [profile.train.epochs=6]    # ~2.5x EndoVO's cost per pair on this CPU
     resnet50: [profile.train.epochs=3]     # ~5x EndoVO's cost per pair
