@@ -1,4 +1,5 @@
-"""endovo-evaluate: score every method on the same test sequences and track the results in MLflow.
+"""The evaluation stage (the command: bench/commands/evaluate.py, endovo-evaluate): score every method on the
+same test sequences and track the results in MLflow.
 
     endovo-evaluate profile=cpu                      # all methods of conf/evaluate.yaml
     endovo-evaluate profile=smoke run_methods=[zero_motion,realEndoVO]
@@ -24,7 +25,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import hydra
 import mlflow
 import numpy as np
 import pandas as pd
@@ -40,9 +40,8 @@ from bench import schema
 from bench.config import ConfigError, value
 from bench.data_location import data_root as configured_data_root
 from bench.data_location import dataset_digest, repair_hint, split_folders
-from bench.failures import task_wrapper
 from bench.model_registry import load_trained_model
-from bench.paths import CONFIG_DIR, resolve_path
+from bench.paths import resolve_path
 from bench.run_owner import close_abandoned_runs
 from bench.scoring import MethodOutput, TestSequence, score_method, summary_metrics
 from bench.simulated_data import generate_simulated
@@ -466,14 +465,3 @@ def evaluate_methods(cfg: DictConfig) -> dict[str, Any]:
             f"endovo-evaluate: {job.run_name}: " + ", ".join(f"{k.split('/')[-1]} {v:.4g}" for k, v in scalars.items())
         )
     return summary
-
-
-@hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name="evaluate")
-@task_wrapper("endovo-evaluate")
-def main(cfg: DictConfig) -> None:
-    summary = run(cfg)
-    print(json.dumps(summary, indent=2, default=str))
-
-
-if __name__ == "__main__":
-    main()

@@ -1,4 +1,5 @@
-"""endovo-generate: build a profile's simulated datasets, or convert an external sequence to our format.
+"""The data stage (the command: bench/commands/generate.py, endovo-generate): build a profile's simulated
+datasets, or convert an external sequence to our format.
 
     endovo-generate profile=smoke                     # <data_root>/<data.folder>/<dataset>/<split>/<sequence>/
     endovo-generate data=tum_rgbd path=/data/fr1_desk
@@ -11,17 +12,14 @@ from __future__ import annotations
 
 import hashlib
 import json
-import warnings
 from pathlib import Path
 from typing import Any
 
-import hydra
 from omegaconf import DictConfig
 
 from bench.config import ConfigError, typed_value, value
 from bench.data_location import data_root as configured_data_root
-from bench.failures import EXIT_OS_ERROR, task_wrapper
-from bench.paths import CONFIG_DIR, resolve_path
+from bench.paths import resolve_path
 from bench.simulated_data import generate_simulated
 from endovo.data.errors import DatasetError
 from endovo.data.format import is_complete, write_sequence
@@ -97,18 +95,3 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             "indexes": [str(p) for p in report.index_files],
         }
     return convert_external(cfg, data_root)
-
-
-@hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name="generate")
-@task_wrapper(
-    "endovo-generate", {OSError: EXIT_OS_ERROR}
-)  # OSError: unwritable data_root, full disk... (names the file)
-def main(cfg: DictConfig) -> None:
-    with warnings.catch_warnings():
-        warnings.simplefilter("always")
-        summary = run(cfg)
-    print(json.dumps(summary, indent=2))
-
-
-if __name__ == "__main__":
-    main()

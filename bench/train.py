@@ -1,4 +1,5 @@
-"""endovo-train: train one model (EndoVO or a baseline regressor) on a profile's data, tracked in MLflow.
+"""The training stage (the command: bench/commands/train.py, endovo-train): train one model (EndoVO or a
+baseline regressor) on a profile's data, tracked in MLflow.
 
 endovo-train experiment=real_endovo profile=smoke
 endovo-train experiment=sim_endovo loss.beta=300 resume=true
@@ -13,7 +14,6 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-import hydra
 import mlflow
 import torch
 from hydra.core.hydra_config import HydraConfig
@@ -24,9 +24,8 @@ from bench import schema
 from bench.config import ConfigError, build, value
 from bench.data_location import data_root as configured_data_root
 from bench.data_location import dataset_digest, repair_hint, split_folders
-from bench.distributed import follower_summary, is_rank_zero, launch_rank, preparation_lock
-from bench.failures import EXIT_NON_FINITE, task_wrapper
-from bench.paths import CONFIG_DIR, resolve_path
+from bench.distributed import follower_summary, launch_rank, preparation_lock
+from bench.paths import resolve_path
 from bench.preprocessing import preprocess_config
 from bench.run_owner import close_abandoned_runs
 from bench.simulated_data import generate_simulated
@@ -34,7 +33,7 @@ from bench.tracking import log_config, standard_tags, tracked_run, tracking_uri
 from endovo.checkpoint import LAST_CHECKPOINT, check_resumable
 from endovo.data.errors import DatasetError
 from endovo.preprocess import RGBDWindows, training_mean
-from endovo.train import EpochRecord, NonFiniteLossError, TrainConfig, TrainResult, train
+from endovo.train import EpochRecord, TrainConfig, TrainResult, train
 
 RUN_ID_FILE = "mlflow_run_id"
 
@@ -294,18 +293,3 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         "best_checkpoint": str(result.best_checkpoint),
         "tracking_uri": uri,
     }
-
-
-@hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name="train")
-@task_wrapper("endovo-train", {NonFiniteLossError: EXIT_NON_FINITE})  # exits; in a sweep job raises (the others go on)
-def main(cfg: DictConfig) -> float:
-    summary = run(cfg)
-    if is_rank_zero():  # torchrun's other ranks stay quiet
-        print(json.dumps(summary, indent=2))
-    # the objective of sweeps: beta-free (val_t and val_q each relative to the mean-motion predictor), since
-    # val/loss = val_t + beta * val_q grows with beta whatever the model and would always favour the smallest
-    return float(summary.get("best_relative_score", float("nan")))  # torchrun's other ranks have no score
-
-
-if __name__ == "__main__":
-    main()

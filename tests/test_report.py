@@ -649,7 +649,7 @@ def test_the_config_resolves_out_dir_from_the_project_root() -> None:
 def test_endovo_report_exits_2_naming_the_study_and_store(
     store: Store, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from bench.report import main
+    from bench.commands.report import main
 
     monkeypatch.setattr(
         sys,

@@ -31,7 +31,7 @@ Modules, one job each:
     figures    seaborn/matplotlib figures
     markdown   report.md
     build      build_report: all of the above, written atomically
-    app        the Hydra entry point (`main`, `run`)
+    app        the report config turned into build_report's options (`run`; the command: bench/commands/report.py)
 """
 
 from __future__ import annotations
@@ -40,10 +40,9 @@ import importlib
 from typing import Any
 
 # name -> the module defining it; imported on first use, so that the pure modules (core, tables, stats, checks,
-# uncertainty, losses, markdown) load without MLflow or Hydra, while `from bench.report import main` (the console script
-# `endovo-report = "bench.report:main"`), `ReportError`, `run` keep working
+# uncertainty, losses, markdown) load without MLflow or Hydra, while `from bench.report import ReportError, run`
+# keep working (the command itself is bench/commands/report.py)
 _EXPORTS = {
-    "main": "app",
     "run": "app",
     "report_options": "app",
     "ReportResult": "build",

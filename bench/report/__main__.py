@@ -1,6 +1,6 @@
 """python -m bench.report: the same as endovo-report."""
 
-from bench.report.app import main
+from bench.commands.report import main
 
 if __name__ == "__main__":
     main()

@@ -1,18 +1,15 @@
-"""The endovo-report entry point: the Hydra config (conf/report.yaml) turned into build_report's options."""
+"""endovo-report's config (conf/report.yaml) turned into build_report's options (the command:
+bench/commands/report.py)."""
 
 from __future__ import annotations
 
-import json
 from typing import Any
 
-import hydra
 from omegaconf import DictConfig
 
 from bench.config import ConfigError, value
-from bench.failures import EXIT_USER_ERROR, task_wrapper
-from bench.paths import CONFIG_DIR, resolve_path
+from bench.paths import resolve_path
 from bench.report.build import ReportResult, build_report
-from bench.report.core import ReportError
 from bench.tracking import tracking_uri
 
 
@@ -44,22 +41,3 @@ def run(cfg: DictConfig) -> ReportResult:
     options = report_options(cfg)
     uri = tracking_uri(value(cfg, "tracking.uri"))
     return build_report(uri, str(value(cfg, "study")), resolve_path(str(value(cfg, "out_dir"))), **options)
-
-
-@hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name="report")
-@task_wrapper("endovo-report", {ReportError: EXIT_USER_ERROR})
-def main(cfg: DictConfig) -> None:
-    result = run(cfg)
-    print(
-        json.dumps(
-            {
-                "report": str(result.report_md),
-                "metrics": str(result.metrics_csv),
-                "figures": sorted(str(p) for p in result.figures.values()),
-                "methods": [r.label for r in result.runs],
-                "report_run_id": result.report_run_id,
-                "notes": result.notes,
-            },
-            indent=2,
-        )
-    )
