@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import inspect
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -98,20 +98,8 @@ def bootstrap_mean(
         return Interval(mean, math.nan, math.nan, int(kept.size), dropped)
     if _constant(kept):
         return Interval(mean, mean, mean, int(kept.size), dropped)
-    from scipy.stats import bootstrap
-
-    result = bootstrap(
-        (kept,),
-        np.mean,
-        n_resamples=resamples,
-        vectorized=True,
-        axis=-1,
-        confidence_level=confidence,
-        method=method,
-        **_random_keyword(seed),
-    )
-    ci = result.confidence_interval
-    return Interval(mean, float(ci.low), float(ci.high), int(kept.size), dropped)
+    low, high = _bootstrap((kept,), np.mean, False, confidence, resamples, seed, method)
+    return Interval(mean, low, high, int(kept.size), dropped)
 
 
 def paired_difference(
@@ -139,21 +127,34 @@ def paired_difference(
         return Interval(estimate, math.nan, math.nan, len(pairs), dropped)
     if _constant(difference):
         return Interval(estimate, estimate, estimate, len(pairs), dropped)
+    low, high = _bootstrap((x, y), _mean_difference, True, confidence, resamples, seed, method)
+    return Interval(estimate, low, high, len(pairs), dropped)
+
+
+def _bootstrap(
+    data: tuple[np.ndarray, ...],
+    statistic: Callable[..., np.ndarray],
+    paired: bool,
+    confidence: float,
+    resamples: int,
+    seed: int,
+    method: str,
+) -> tuple[float, float]:
+    """scipy's bootstrap interval (low, high) of a vectorised statistic over the last axis."""
     from scipy.stats import bootstrap
 
     result = bootstrap(
-        (x, y),
-        _mean_difference,
+        data,
+        statistic,
         n_resamples=resamples,
         vectorized=True,
-        paired=True,
+        paired=paired,
         axis=-1,
         confidence_level=confidence,
         method=method,
         **_random_keyword(seed),
     )
-    ci = result.confidence_interval
-    return Interval(estimate, float(ci.low), float(ci.high), len(pairs), dropped)
+    return float(result.confidence_interval.low), float(result.confidence_interval.high)
 
 
 def reference_length(lengths: Sequence[float], reference_mm: float) -> float | None:
