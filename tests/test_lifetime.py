@@ -19,15 +19,18 @@ pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="pr
 LAUNCHER = textwrap.dedent(
     """
     import os, subprocess, sys, time
-    worker = subprocess.Popen([sys.executable, "-c", sys.argv[1], str(os.getpid())])
+    worker = subprocess.Popen([sys.executable, "-c", sys.argv[1], str(os.getpid()), sys.argv[2]])
     print(worker.pid, flush=True)
     time.sleep(60)
     """
 )
+# each worker writes the file named by its second argument once it is set up (after die_with_parent, which must
+# run before the launcher is killed: otherwise the test would pass through die_with_parent's parent check alone)
 WORKER_WITH_PDEATHSIG = (
-    "import sys, time; from endovo.lifetime import die_with_parent; die_with_parent(int(sys.argv[1])); time.sleep(60)"
+    "import pathlib, sys, time; from endovo.lifetime import die_with_parent; die_with_parent(int(sys.argv[1])); "
+    "pathlib.Path(sys.argv[2]).touch(); time.sleep(60)"
 )
-WORKER_WITHOUT = "import time; time.sleep(60)"
+WORKER_WITHOUT = "import pathlib, sys, time; pathlib.Path(sys.argv[2]).touch(); time.sleep(60)"
 
 
 def alive(pid: int) -> bool:
@@ -38,12 +41,15 @@ def alive(pid: int) -> bool:
     return state != "Z"
 
 
-def launch(worker_code: str) -> tuple[subprocess.Popen, int]:
+def launch(worker_code: str, ready: Path) -> tuple[subprocess.Popen, int]:
     launcher = subprocess.Popen(
-        [sys.executable, "-c", LAUNCHER, worker_code], stdout=subprocess.PIPE, text=True, cwd=Path.cwd()
+        [sys.executable, "-c", LAUNCHER, worker_code, str(ready)], stdout=subprocess.PIPE, text=True
     )
     worker = int(launcher.stdout.readline())
-    time.sleep(1.0)  # the worker has imported and called die_with_parent
+    deadline = time.monotonic() + 60
+    while not ready.exists() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert ready.exists(), f"worker {worker} never got ready"
     return launcher, worker
 
 
@@ -55,18 +61,18 @@ def wait_until_gone(pid: int, seconds: float) -> bool:
     return not alive(pid)
 
 
-def test_a_worker_dies_with_its_killed_launcher() -> None:
-    launcher, worker = launch(WORKER_WITH_PDEATHSIG)
+def test_a_worker_dies_with_its_killed_launcher(tmp_path: Path) -> None:
+    launcher, worker = launch(WORKER_WITH_PDEATHSIG, tmp_path / "ready")
     launcher.kill()
     launcher.wait()
     launcher.stdout.close()
     assert wait_until_gone(worker, 10), f"worker {worker} outlived its killed launcher"
 
 
-def test_without_it_the_orphan_is_adopted_by_the_subreaper_and_seen() -> None:
+def test_without_it_the_orphan_is_adopted_by_the_subreaper_and_seen(tmp_path: Path) -> None:
     """The session fixture's check works: an orphan shows up as a child of the (subreaper) test process."""
     assert become_subreaper()
-    launcher, worker = launch(WORKER_WITHOUT)
+    launcher, worker = launch(WORKER_WITHOUT, tmp_path / "ready")
     launcher.kill()
     launcher.wait()
     launcher.stdout.close()
