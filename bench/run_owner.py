@@ -63,12 +63,6 @@ class Owner:
         return process_start(self.pid) == self.start
 
 
-def abandoned(tags: dict[str, str]) -> bool:
-    """A RUNNING run's owner is known to be gone (runs without owner tags predate them: not judged)."""
-    owner = Owner.of(tags)
-    return owner is not None and owner.is_alive() is False
-
-
 def running_runs(client: MlflowClient, experiment: str, tag: str, value: str) -> list:
     """The RUNNING runs of `experiment` whose tag `tag` is `value`."""
     found = client.get_experiment_by_name(experiment)
@@ -96,13 +90,14 @@ def close_abandoned_runs(
             candidates.setdefault(run_id, run)
     closed = []
     for run in candidates.values():
-        owner = Owner.of(run.data.tags)
-        if owner is not None and owner.is_alive():
+        owner = Owner.of(run.data.tags)  # None: the run predates owner tags, and is not judged
+        alive = owner.is_alive() if owner is not None else None
+        if alive:
             raise RuntimeError(
                 f"MLflow run {run.info.run_id} ({tag} {value}) is being written by process {owner.pid} on "
                 f"{owner.host} right now; wait for it or stop it first"
             )
-        if run.info.run_id == keep or not abandoned(run.data.tags):
+        if run.info.run_id == keep or alive is not False:  # kept for resume, or its owner cannot be judged here
             continue
         client.set_terminated(run.info.run_id, status=RunStatus.to_string(RunStatus.KILLED))
         closed.append(run.info.run_id)
