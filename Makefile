@@ -43,6 +43,9 @@ train: $(STAMP) ## Train EXPERIMENT (default real_endovo) at PROFILE, tracked in
 reproduce: $(STAMP) ## The paper's experiment at PROFILE (default cpu): data, 4 trainings, 7 methods evaluated, report (resumable)
 	$(BIN)/python -m bench.reproduce profile=$(PROFILE) $(ARGS)
 
+ablation: $(STAMP) ## Each departure of PROFILE's realEndoVO recipe from the paper on its own -> results/ablation-PROFILE/ (resumable)
+	$(BIN)/python -m bench.ablation profile=$(PROFILE) $(ARGS)
+
 evaluate: $(STAMP) ## Evaluate every method of conf/evaluate.yaml at PROFILE on the test organs (MLflow, resumable)
 	$(BIN)/endovo-evaluate profile=$(PROFILE) $(ARGS)
 
@@ -97,4 +100,4 @@ JOBS ?= 1
 sweep-beta: $(STAMP) ## Train EXPERIMENT at PROFILE for each loss.beta of BETAS (1,10,100,1000,auto), evaluate each -> results/sweep-beta/ (JOBS>1: parallel, via a local mlflow server)
 	$(BIN)/python -m bench.sweep_report --profile $(PROFILE) --experiment $(EXPERIMENT) --betas $(BETAS) --jobs $(JOBS) $(ARGS)
 
-.PHONY: help setup lint test test-full generate train reproduce evaluate report ui bench-train bench-latency motion-signal bench-sim figures clean clean-data mlflow-server browser sweep-beta
+.PHONY: help setup lint test test-full generate train reproduce ablation evaluate report ui bench-train bench-latency motion-signal bench-sim figures clean clean-data mlflow-server browser sweep-beta

@@ -29,6 +29,7 @@ import mlflow
 import numpy as np
 import pandas as pd
 import torch
+from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig
 from tqdm import tqdm
@@ -56,9 +57,9 @@ from endovo.preprocess import PreprocessConfig, RGBDWindows
 from endovo.trajectory import Trajectory
 
 KINDS = ("learned", "trivial", "slam", "import")
-EVALUATION_VERSION = (
-    2  # part of every evaluation key: bump when scoring changes (2: unscorable alignments keep their coverage)
-)
+# part of every evaluation key: bump when scoring changes (2: unscorable alignments keep their coverage; 3: the
+# SimCol3D and snippet-ATE protocols' rows)
+EVALUATION_VERSION = 3
 
 
 # ---------------------------------------------------------------------------------------------- inputs
@@ -173,14 +174,33 @@ class Job:
 
 
 def jobs_of(spec: dict[str, Any], name: str, uri: str, profile: str, seeds: list[int]) -> list[Job]:
-    """The evaluation runs of one method: a learned method with an `experiment` (no explicit `checkpoint`) once
-    per training seed, each from that seed's newest training run; every other method once, without a seed."""
+    """The evaluation runs of one method: a learned method with an `experiment` (no explicit `checkpoint` or
+    `training_run`) once per training seed, each from that seed's newest training run; a learned method with a
+    `training_run` (an MLflow run id: its best checkpoint) and every other method once, without a seed."""
     if spec["kind"] != "learned" or spec.get("checkpoint"):
         return [Job(name, spec)]
+    if spec.get("training_run"):
+        return [Job(name, spec, None, given_training_run(uri, str(spec["training_run"]), name))]
     experiment = spec.get("experiment")
     if not experiment:
-        raise ConfigError(f"config key methods.{name}: a learned method needs `experiment` or `checkpoint`")
+        raise ConfigError(
+            f"config key methods.{name}: a learned method needs `experiment`, `training_run` or `checkpoint`"
+        )
     return [Job(name, spec, seed, find_training_run(uri, str(experiment), profile, seed).info.run_id) for seed in seeds]
+
+
+def given_training_run(uri: str, run_id: str, name: str) -> str:
+    """`methods.<name>.training_run`, checked to be a FINISHED training run of the store before anything runs."""
+    try:
+        run = MlflowClient(uri).get_run(run_id)
+    except MlflowException:
+        raise ConfigError(f"config key methods.{name}.training_run: no run {run_id!r} in {uri}") from None
+    if run.data.tags.get(schema.TAG_RUN_TYPE) != schema.RUN_TYPE_TRAINING or run.info.status != "FINISHED":
+        raise ConfigError(
+            f"config key methods.{name}.training_run: run {run_id} is not a FINISHED training run "
+            f"(type {run.data.tags.get(schema.TAG_RUN_TYPE)!r}, status {run.info.status})"
+        )
+    return run_id
 
 
 def learned_checkpoint(spec: dict[str, Any], name: str, training_run: str | None, uri: str, work_dir: Path) -> Path:
@@ -373,14 +393,19 @@ def log_method(
 
 def run(cfg: DictConfig) -> dict[str, Any]:
     """Evaluate every selected method; a damaged file of the generated data is named with how to repair it."""
-    with repair_hint(cfg, configured_data_root(cfg)):
-        return evaluate_methods(cfg)
+    # a length beyond a short sequence's path is NaN and counted as missing in the report; one line per
+    # (method, sequence, length) on the console would bury the progress (the level is restored afterwards)
+    metrics_logger = logging.getLogger("endovo.evaluate")
+    level = metrics_logger.level
+    metrics_logger.setLevel(logging.ERROR)
+    try:
+        with repair_hint(cfg, configured_data_root(cfg)):
+            return evaluate_methods(cfg)
+    finally:
+        metrics_logger.setLevel(level)
 
 
 def evaluate_methods(cfg: DictConfig) -> dict[str, Any]:
-    # a length beyond a short sequence's path is NaN and counted as missing in the report; one line per
-    # (method, sequence, length) on the console would bury the progress
-    logging.getLogger("endovo.evaluate").setLevel(logging.ERROR)
     specs = method_specs(cfg)
     for spec in specs.values():  # a given model file is checked before any data is made or run is started
         if spec["kind"] == "learned" and spec.get("checkpoint"):

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +34,9 @@ def _source_fingerprint(path: Path) -> list[tuple[str, int, int]]:
 
 def convert_external(cfg: DictConfig, data_root: Path) -> dict[str, Any]:
     """Load an external sequence with its loader and write it in our format (skipped when unchanged)."""
+    from endovo.data.c3vd import CFHQ190L, load_c3vd
     from endovo.data.endoslam import load_endoslam_unity
+    from endovo.data.simcol3d import SEQUENCE_PATTERN, load_simcol3d
     from endovo.data.tum_rgbd import load_tum_rgbd
 
     kind = value(cfg, "data.kind")
@@ -65,8 +68,39 @@ def convert_external(cfg: DictConfig, data_root: Path) -> dict[str, Any]:
             with_depth=typed_value(cfg, "data.with_depth", bool),
         )
         depth_scale = typed_value(cfg, "data.depth_scale", float)
+    elif kind == "c3vd":
+        depth_scale = typed_value(cfg, "data.depth_scale", float)
+        if not (math.isfinite(depth_scale) and depth_scale > 0):
+            raise ConfigError(f"config key data.depth_scale: expected a positive number, got {depth_scale!r}")
+        calibration = options.get("calibration")
+        if calibration is not None and (not isinstance(calibration, str) or not calibration):
+            raise ConfigError(
+                f"config key data.calibration: expected a calibration file or {CFHQ190L}, got {calibration!r}"
+            )
+        sequence = load_c3vd(
+            source,
+            calibration=calibration if calibration in (None, CFHQ190L) else resolve_path(calibration),
+            with_depth=typed_value(cfg, "data.with_depth", bool),
+        )
+    elif kind == "simcol3d":
+        depth_scale = typed_value(cfg, "data.depth_scale", float)
+        if not (math.isfinite(depth_scale) and depth_scale > 0):
+            raise ConfigError(f"config key data.depth_scale: expected a positive number, got {depth_scale!r}")
+        trajectory = options.get("sequence")
+        if not isinstance(trajectory, str) or not SEQUENCE_PATTERN.match(trajectory):
+            raise ConfigError(
+                f"config key data.sequence: the SimCol3D sequence to convert, e.g. S1 for Frames_S1/ "
+                f"(required for data=simcol3d), got {trajectory!r}"
+            )
+        fps = typed_value(cfg, "data.fps", float)
+        if not (math.isfinite(fps) and fps > 0):
+            raise ConfigError(f"config key data.fps: expected a positive frame rate, got {fps!r}")
+        camera = options.get("camera")
+        sequence = load_simcol3d(source, trajectory, camera=resolve_path(camera) if camera else None, fps=fps)
     else:
-        raise ConfigError(f"config key data.kind: unknown kind {kind!r} (sim, endoslam_unity, tum_rgbd)")
+        raise ConfigError(
+            f"config key data.kind: unknown kind {kind!r} (sim, endoslam_unity, tum_rgbd, c3vd, simcol3d)"
+        )
     sequence.name = name
     try:
         write_sequence(

@@ -31,11 +31,12 @@ SHARED_KEYS = ("data_root", "tracking.uri", "workers", "progress")
 SEEDS_KEY = "profile.reproduce.seeds"  # the training seeds: read here, and by the evaluation (one run per seed)
 
 
-def route_overrides(argv: list[str]) -> tuple[str, dict[str, list[str]]]:
+def route_overrides(argv: list[str], extra: tuple[str, ...] = ()) -> tuple[str, dict[str, list[str]]]:
     """(profile, overrides per stage) from `key=value` arguments.
 
     profile=NAME (default cpu) and the SHARED_KEYS go to every stage; `train.KEY=V`, `evaluate.KEY=V`,
-    `report.KEY=V` and `generate.KEY=V` go to that stage only (as KEY=V)."""
+    `report.KEY=V` and `generate.KEY=V` go to that stage only (as KEY=V); keys under a prefix of `extra` (a
+    driver's own plan, e.g. profile.ablation) go to training, whose composed config the driver reads."""
     profile = "cpu"
     stages: dict[str, list[str]] = {"generate": [], "train": [], "evaluate": [], "report": []}
     for arg in argv:
@@ -48,6 +49,8 @@ def route_overrides(argv: list[str]) -> tuple[str, dict[str, list[str]]]:
         elif key == SEEDS_KEY:
             stages["train"].append(arg)  # read back by training_seeds from the composed train config
             stages["evaluate"].append(arg)
+        elif any(key == prefix or key.startswith(prefix + ".") for prefix in extra):
+            stages["train"].append(arg)
         elif key in SHARED_KEYS:
             for name in ("train", "evaluate", "report") if key == "tracking.uri" else ("generate", "train", "evaluate"):
                 stages[name].append(arg)

@@ -25,7 +25,17 @@ from endovo.evaluate import (
     evaluate,
     results_to_frame,
 )
+from endovo.protocols import SNIPPET_FRAMES, simcol3d, snippet_ate
 from endovo.trajectory import Trajectory
+
+# other communities' protocols (endovo/protocols.py): the `alignment` of their rows names the protocol, whose own
+# scale fit is its alignment; metric -> unit
+SIMCOL3D = "simcol3d"
+SNIPPETS = f"snippet{SNIPPET_FRAMES}"
+PROTOCOL_METRICS = {
+    SIMCOL3D: {"ate_median": "mm", "rte_median": "mm", "rot_median": "deg", "scale": "ratio"},
+    SNIPPETS: {"ate_rmse": "mm", "ate_sfmlearner_script": "mm", "snippets": "count"},
+}
 
 
 @dataclass
@@ -67,14 +77,49 @@ def failure_rows(
     return pd.DataFrame(rows, columns=list(FRAME_COLUMNS))
 
 
+def protocol_rows(method: str, test: TestSequence, estimate: Trajectory | None) -> pd.DataFrame:
+    """The SimCol3D and snippet-ATE numbers of one sequence, on the frames ground truth and estimate share;
+    NaN when there is no estimate or too few shared frames (the report counts them as missing)."""
+    numbers: dict[str, dict[str, float]] = {p: dict.fromkeys(m, math.nan) for p, m in PROTOCOL_METRICS.items()}
+    if estimate is not None and len(estimate):
+        try:
+            matched = associate(test.ground_truth, estimate, sequence=test.name)
+        except EvaluationError:
+            matched = None
+        if matched is not None:
+            sim = simcol3d(matched.reference, matched.estimate)
+            numbers[SIMCOL3D] = {
+                "ate_median": sim.ate_median_mm,
+                "rte_median": sim.rte_median_mm,
+                "rot_median": sim.rot_median_deg,
+                "scale": sim.scale,
+            }
+            if matched.reference.num_poses >= SNIPPET_FRAMES:
+                snip = snippet_ate(matched.reference, matched.estimate)
+                numbers[SNIPPETS] = {
+                    "ate_rmse": snip.rmse_mm,
+                    "ate_sfmlearner_script": snip.script_mm,
+                    "snippets": float(snip.snippets),
+                }
+    where = (method, test.name, test.trajectory_class, test.camera)
+    rows = [
+        (*where, protocol, metric, math.nan, value, PROTOCOL_METRICS[protocol][metric])
+        for protocol, values in numbers.items()
+        for metric, value in values.items()
+    ]
+    return pd.DataFrame(rows, columns=list(FRAME_COLUMNS))
+
+
 def score_method(
     name: str, output: MethodOutput, tests: list[TestSequence], alignments: list[str], lengths_mm: list[float]
 ) -> tuple[pd.DataFrame, dict[str, str]]:
-    """Every (sequence, alignment) scored through endovo.evaluate; failures become coverage-0 rows."""
+    """Every (sequence, alignment) scored through endovo.evaluate, failures as coverage-0 rows; then each
+    sequence under the other communities' protocols (`protocol_rows`)."""
     frames: list[pd.DataFrame] = []
     errors = dict(output.errors)
     for test in tests:
         estimate = output.trajectories.get(test.name)
+        frames.append(protocol_rows(name, test, estimate))
         for alignment in alignments:
             if estimate is None:
                 frames.append(failure_rows(name, test, alignment, 0))

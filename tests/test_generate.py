@@ -141,7 +141,7 @@ def assert_nothing_written(data_root: Path) -> None:
 
 
 @pytest.mark.parametrize("profile", ["smoke", "cpu", "paper"])
-@pytest.mark.parametrize("data", ["sim", "endoslam_unity", "tum_rgbd"])
+@pytest.mark.parametrize("data", ["sim", "endoslam_unity", "tum_rgbd", "c3vd", "simcol3d"])
 def test_every_profile_and_data_config_composes(profile: str, data: str, tmp_path: Path) -> None:
     """Every shipped combination must compose and resolve; a typo in one YAML would otherwise surface late."""
     overrides = [f"profile={profile}", f"data={data}"]

@@ -19,7 +19,7 @@ from bench.report.core import MethodRun, ReportError, representatives
 from bench.report.figures import figure_drawer
 from bench.report.losses import beta_free_scores, overfitting
 from bench.report.markdown import ReportContent, render_markdown
-from bench.report.stats import comparison_blocks
+from bench.report.stats import EntryVerdict, comparison_blocks, judgements
 from bench.report.tables import (
     ate_by_alignment,
     camera_table,
@@ -27,6 +27,7 @@ from bench.report.tables import (
     curve_column,
     metric_columns,
     primary_rows,
+    protocol_table,
     relative_to_baseline,
     sample_sequences,
     seed_statistics,
@@ -57,6 +58,8 @@ class ReportResult:
     report_run_id: str | None = None
     seed_summary: pd.DataFrame = field(default_factory=pd.DataFrame)
     uncertainty: Uncertainty | None = None
+    ate: pd.DataFrame = field(default_factory=pd.DataFrame)  # mean ATE per method label and alignment
+    verdicts: dict[str, EntryVerdict] = field(default_factory=dict)  # per method label: against the baselines
 
 
 def _write_files(
@@ -122,6 +125,7 @@ def build_report(
         if reference is not None
         else None
     )
+    judged = judgements(summary, lengths, reference_length_mm, primary, labelled, ate)
     content = ReportContent(
         study=study,
         experiment=experiment,
@@ -132,7 +136,7 @@ def build_report(
         summary=summary,
         ate=ate,
         classes=class_table(primary, runs, lengths),
-        comparison=comparison_blocks(summary, lengths, reference_length_mm, primary, labelled, ate),
+        comparison=comparison_blocks(summary, lengths, reference_length_mm, primary, labelled, ate, judged),
         loss_notes=loss_notes,
         notes=notes,
         figures=[],
@@ -143,6 +147,7 @@ def build_report(
         camera_relative=relative,
         uncertainty=uncertainty,
         overfit=overfitting(history),
+        protocols=protocol_table(labelled, runs),
     )
     draw = figure_drawer(primary, runs, lengths, tracks, sequences, history, dpi)
     write_folder_atomically(out_dir, lambda built: _write_files(built, frame, history, draw, content))
@@ -157,6 +162,8 @@ def build_report(
         notes=loss_notes + notes,
         seed_summary=seed_summary,
         uncertainty=uncertainty,
+        ate=ate,
+        verdicts={j.verdict.label: j.verdict for j in judged},
     )
     if log_to_mlflow:
         try:

@@ -27,6 +27,7 @@ from bench.report.uncertainty import HEADLINE, Uncertainty, describe_method
 
 COMPARISON_HEADING = "Learned models (and SLAM) against the trivial baselines"
 UNCERTAINTY_HEADING = "Uncertainty over test sequences"
+PROTOCOLS_HEADING = "Other communities' protocols"
 
 
 def markdown_table(header: list[str], rows: list[list[str]]) -> list[str]:
@@ -231,6 +232,55 @@ def camera_markdown(
     return lines
 
 
+def protocol_markdown(table: pd.DataFrame) -> list[str]:
+    """The other communities' protocols (tables.protocol_table): what each number is and where it comes from."""
+    if table.empty:
+        return [
+            "Not computed: these evaluation runs predate the SimCol3D and snippet-ATE rows (re-evaluate with "
+            "`force=true`)."
+        ]
+    header = [
+        "Method",
+        "SimCol3D ATE, median (mm)",
+        "SimCol3D RTE, median (mm)",
+        "SimCol3D ROT, median (deg)",
+        "SimCol3D scale",
+        "Snippet ATE, RMSE (mm)",
+        "Snippet ATE, SfMLearner script (mm)",
+        "Sequences",
+    ]
+    columns = [
+        "simcol3d_ate_median_mm",
+        "simcol3d_rte_median_mm",
+        "simcol3d_rot_median_deg",
+        "simcol3d_scale",
+        "snippet_ate_rmse_mm",
+        "snippet_ate_sfmlearner_script_mm",
+    ]
+    rows = [
+        [str(r["method"])]
+        + [format_value(r[c], 3 if c == "simcol3d_scale" else 2) for c in columns]
+        + [str(int(r["sequences"]))]
+        for _, r in table.iterrows()
+    ]
+    return [
+        "To set these numbers beside published tables, which use other protocols (endovo/protocols.py; means "
+        "over the test sequences of each sequence's value, on the frames ground truth and estimate share):",
+        "",
+        "- SimCol3D challenge (`evaluation/eval_synthetic_pose.py` of github.com/anitarau/simcol): both "
+        "trajectories chained from the identity, one least-squares scale per sequence fitted on the per-frame "
+        "relative translations and applied to the estimate; ATE = median position error over frames, RTE and "
+        "ROT = median translation (mm) and rotation angle (degrees) of the per-frame relative pose error. "
+        "Metrics `ate_median`, `rte_median`, `rot_median`, `scale` under alignment `simcol3d` in metrics.csv.",
+        "- SfMLearner / Endo-SfMLearner snippet ATE: every 5-frame snippet in its own first frame, with its own "
+        "least-squares scale; the real RMSE over the snippet's frames (`ate_rmse` under alignment `snippet5`) "
+        "and the public scripts' sqrt(sum e^2) / N (`ate_sfmlearner_script`), which is the RMSE divided by "
+        "sqrt(5) and is what published tables that use those scripts report.",
+        "",
+        *markdown_table(header, rows),
+    ]
+
+
 def interval_cell(estimate: Any, low: Any, high: Any, signed: bool = False) -> str:
     """`mean [low, high]`, two decimals, or two significant digits when every number rounds to 0.00 there (a
     method that predicts almost exactly what zero_motion does); `[–]` when there is no interval (one sequence)."""
@@ -382,6 +432,7 @@ class ReportContent:
     camera_relative: pd.DataFrame | None = None  # tables.relative_to_baseline of `cameras` (columns t, r)
     uncertainty: Uncertainty | None = None
     overfit: pd.DataFrame | None = None  # losses.overfitting of the training histories
+    protocols: pd.DataFrame | None = None  # tables.protocol_table
 
 
 def overfitting_markdown(table: pd.DataFrame) -> list[str]:
@@ -490,6 +541,8 @@ def render_markdown(c: ReportContent) -> str:
     lines += comparison_markdown(c.comparison)
     if c.uncertainty is not None:
         lines += ["", f"## {UNCERTAINTY_HEADING}", ""] + uncertainty_markdown(c.uncertainty)
+    if c.protocols is not None:
+        lines += ["", f"## {PROTOCOLS_HEADING}", ""] + protocol_markdown(c.protocols)
     lines += ["", "## Training", ""] + training_markdown(c.runs, c.loss_notes, c.overfit)
     lines += ["", "## Figures", ""] + [f"![{name}]({name})" for name in c.figures] + ["", "## Provenance", ""]
     lines += provenance_markdown(c.runs, c.machine) + ["", "## Notes", ""]

@@ -271,6 +271,70 @@ def _across_seeds(method: str, verdicts: Sequence[EntryVerdict]) -> str:
     return text + "."
 
 
+@dataclass(frozen=True)
+class Judgement:
+    """One contender's (one seed's) comparison with the trivial baselines: the report's lines and the verdict."""
+
+    method: str  # the method (without the seed label): the block it belongs to
+    lines: list[str]
+    verdict: EntryVerdict
+
+
+def _judge(
+    row: pd.Series,
+    baselines: Sequence[pd.Series],
+    lengths: Sequence[float],
+    reference_mm: float,
+    primary: pd.DataFrame,
+    frame: pd.DataFrame,
+    ate: pd.DataFrame,
+) -> Judgement:
+    label = str(row["method"])
+    rpe = [(base["method"], compare_pair(row, base, lengths, reference_mm, primary)) for base in baselines]
+    lines = [c.text for _, c in rpe] + [_verdict_line(label, rpe)]
+    if finite(_ate(ate, label, "none")):
+        ates = [(base["method"], compare_ate(label, str(base["method"]), ate, frame)) for base in baselines]
+        lines += [c.text for _, c in ates] + [_ate_verdict_line(label, ates)]
+    else:
+        ates = []
+        lines.append(
+            f"ATE without alignment: not evaluated for {label} (scored under {row['alignment']}), so no verdict on it."
+        )
+    sim3, below = sim3_line(label, ate)
+    lines.append(sim3)
+    verdict = EntryVerdict(
+        label,
+        str(row.get("seed") or ""),
+        all(c.beats for _, c in rpe),
+        bool(ates) and all(c.beats for _, c in ates),
+        below,
+    )
+    return Judgement(str(row.get("base_method") or row["method"]), lines, verdict)
+
+
+def judgements(
+    summary: pd.DataFrame,
+    lengths: Sequence[float],
+    reference_mm: float,
+    primary: pd.DataFrame,
+    frame: pd.DataFrame,
+    ate: pd.DataFrame,
+) -> list[Judgement]:
+    """Every learned or traditional method (each seed of it) judged against every trivial baseline: translation
+    RPE (`compare_pair` with the sign test on `primary`, the rows under each method's own alignment), ATE
+    without alignment (`compare_ate` on `frame`, the rows of every alignment) and the Sim(3) ATE against
+    constant_velocity. Empty when the summary has no trivial baseline or nothing to compare with one."""
+    baselines = [row for _, row in summary.iterrows() if row["method"] in TRIVIAL_METHODS or row["kind"] == "trivial"]
+    contenders = [
+        row
+        for _, row in summary.iterrows()
+        if row["kind"] in ("learned", *TRADITIONAL_KINDS) and row["method"] not in TRIVIAL_METHODS
+    ]
+    if not baselines:
+        return []
+    return [_judge(row, baselines, lengths, reference_mm, primary, frame, ate) for row in contenders]
+
+
 def comparison_blocks(
     summary: pd.DataFrame,
     lengths: Sequence[float],
@@ -278,54 +342,23 @@ def comparison_blocks(
     primary: pd.DataFrame,
     frame: pd.DataFrame,
     ate: pd.DataFrame,
+    judged: Sequence[Judgement] | None = None,
 ) -> list[tuple[str | None, list[str]]]:
-    """The comparison section, one (heading, lines) block per method: for each of its seeds (or its single
-    run) the translation-RPE comparisons with each trivial baseline and their verdict (`compare_pair` with the
-    sign test on `primary`, the rows under each method's own alignment), the same for ATE without alignment
-    (`compare_ate` on `frame`, the rows of every alignment) and the Sim(3) ATE against constant_velocity; for
-    a method with several seeds, first a line counting the seeds. A single (None, [message]) block when there
-    is no baseline or nothing to compare with it."""
-    baselines = [row for _, row in summary.iterrows() if row["method"] in TRIVIAL_METHODS or row["kind"] == "trivial"]
-    contenders = [
-        row
-        for _, row in summary.iterrows()
-        if row["kind"] in ("learned", *TRADITIONAL_KINDS) and row["method"] not in TRIVIAL_METHODS
-    ]
-    if not baselines or not contenders:
+    """The comparison section, one (heading, lines) block per method from its `judgements` (computed here
+    unless given), each seed's lines in turn; for a method with several seeds, first a line counting the
+    seeds. A single (None, [message]) block when there is no baseline or nothing to compare with it."""
+    judged = judgements(summary, lengths, reference_mm, primary, frame, ate) if judged is None else judged
+    if not judged:
         return [(None, comparison_lines(summary, lengths, reference_mm, primary))]
-    groups: dict[str, list[pd.Series]] = {}
-    for row in contenders:
-        groups.setdefault(str(row.get("base_method") or row["method"]), []).append(row)
+    groups: dict[str, list[Judgement]] = {}
+    for judgement in judged:
+        groups.setdefault(judgement.method, []).append(judgement)
     blocks: list[tuple[str | None, list[str]]] = []
-    for method, rows in groups.items():
-        block: list[str] = []
-        verdicts = []
-        for row in rows:
-            label = str(row["method"])
-            rpe = [(base["method"], compare_pair(row, base, lengths, reference_mm, primary)) for base in baselines]
-            block += [c.text for _, c in rpe] + [_verdict_line(label, rpe)]
-            if finite(_ate(ate, label, "none")):
-                ates = [(base["method"], compare_ate(label, str(base["method"]), ate, frame)) for base in baselines]
-                block += [c.text for _, c in ates] + [_ate_verdict_line(label, ates)]
-            else:
-                ates = []
-                block.append(
-                    f"ATE without alignment: not evaluated for {label} (scored under "
-                    f"{row['alignment']}), so no verdict on it."
-                )
-            sim3, below = sim3_line(label, ate)
-            block.append(sim3)
-            verdicts.append(
-                EntryVerdict(
-                    label,
-                    str(row.get("seed") or ""),
-                    all(c.beats for _, c in rpe),
-                    bool(ates) and all(c.beats for _, c in ates),
-                    below,
-                )
-            )
-        seeded = len(rows) > 1 and all(v.seed for v in verdicts)
+    for method, group in groups.items():
+        block = [line for judgement in group for line in judgement.lines]
+        verdicts = [judgement.verdict for judgement in group]
+        seeded = len(group) > 1 and all(v.seed for v in verdicts)
         if seeded:
             block.insert(0, _across_seeds(method, verdicts))
-        blocks.append((f"{method} ({len(rows)} seeds)" if seeded else method, block))
+        blocks.append((f"{method} ({len(group)} seeds)" if seeded else method, block))
     return blocks

@@ -30,6 +30,7 @@ from bench.report.core import (
     seed_groups,
     seed_rank,
 )
+from bench.scoring import SIMCOL3D, SNIPPETS
 from endovo.evaluate import FRAME_COLUMNS, error_vs_length
 
 # the report's metrics.csv: the evaluations' rows with the training seed of each (empty for methods without)
@@ -252,6 +253,35 @@ def camera_table(frame: pd.DataFrame, runs: Sequence[MethodRun], lengths: Sequen
     """One row per (method, camera) under the method's own alignment: ATE and RPE means (which camera a method
     fails on)."""
     return group_table(frame, runs, lengths, "camera", camera_rank)
+
+
+# (protocol, metric) of metrics.csv -> the protocol table's column (endovo/protocols.py)
+PROTOCOL_COLUMNS = {
+    (SIMCOL3D, "ate_median"): "simcol3d_ate_median_mm",
+    (SIMCOL3D, "rte_median"): "simcol3d_rte_median_mm",
+    (SIMCOL3D, "rot_median"): "simcol3d_rot_median_deg",
+    (SIMCOL3D, "scale"): "simcol3d_scale",
+    (SNIPPETS, "ate_rmse"): "snippet_ate_rmse_mm",
+    (SNIPPETS, "ate_sfmlearner_script"): "snippet_ate_sfmlearner_script_mm",
+}
+
+
+def protocol_table(frame: pd.DataFrame, runs: Sequence[MethodRun]) -> pd.DataFrame:
+    """One row per method (each seed its own) of the other communities' protocols: means over the sequences
+    that have a value, and how many do. Empty when no run was scored under them (evaluated before they were)."""
+    rows = frame[frame["alignment"].isin([SIMCOL3D, SNIPPETS])]
+    if rows.empty or rows["value"].notna().sum() == 0:
+        return pd.DataFrame()
+    means = rows.groupby(["method", "alignment", "metric"])["value"].mean()
+    scored = rows[(rows["alignment"] == SIMCOL3D) & (rows["metric"] == "ate_median")]
+    counts = scored.groupby("method")["value"].count()
+    out = []
+    for run in runs:
+        row: dict[str, object] = {"method": run.label, "sequences": int(counts.get(run.label, 0))}
+        for (protocol, metric), column in PROTOCOL_COLUMNS.items():
+            row[column] = float(means.get((run.label, protocol, metric), math.nan))
+        out.append(row)
+    return pd.DataFrame(out)
 
 
 def relative_to_baseline(

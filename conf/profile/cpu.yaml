@@ -35,3 +35,14 @@ reproduce:                # make reproduce (and the evaluation's seed list)
                           # method gets about the same training wall-clock as realEndoVO's 32 epochs here
     googlenet: [profile.train.epochs=6]    # ~2.5x EndoVO's cost per pair on this CPU
     resnet50: [profile.train.epochs=3]     # ~5x EndoVO's cost per pair
+ablation:                 # make ablation: each departure of this recipe from the paper, on its own (README)
+  seed: 0                 # make reproduce's seed-0 final-recipe run (same store) is reused, not trained again
+  run: null               # a subset of the changes by name; null = all
+  changes:                # name: {about, train: [endovo-train overrides], evaluate: {options of the method}}
+    no_time_symmetric: {about: "one pass per pair at inference, as the paper (same model)", evaluate: {time_symmetric: false}}
+    no_reverse: {about: "no time-reversal augmentation", train: [augment.reverse=0]}
+    no_mirror: {about: "no mirroring augmentation", train: [augment.mirror=0]}
+    no_window_loss: {about: "the paper's per-pair loss only, no chained-window loss", train: [loss.window_weight=0]}
+    no_target_standardisation: {about: "a plain linear regressor on raw targets", train: [loss.standardize_targets=false]}
+    paper_lstm_width: {about: "the paper's 2 x 1000 LSTM (about twice the training time)", train: [profile.endovo.lstm_hidden=1000]}
+    paper_learning_rate: {about: "the paper's learning rate, 1e-3", train: [profile.train.learning_rate=1.0e-3]}

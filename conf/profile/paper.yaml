@@ -27,3 +27,12 @@ evaluation:               # endovo-evaluate at this profile
 reproduce:                # make reproduce (and the evaluation's seed list)
   seeds: [0, 1, 2]
   budgets: {}              # per-experiment training overrides on top of `train`
+ablation:                 # make ablation: the suite-wide departures from the paper, each on its own (README)
+  seed: 0
+  run: null
+  changes:
+    no_time_symmetric: {about: "one pass per pair at inference, as the paper (same model)", evaluate: {time_symmetric: false}}
+    no_reverse: {about: "no time-reversal augmentation", train: [augment.reverse=0]}
+    no_mirror: {about: "no mirroring augmentation", train: [augment.mirror=0]}
+    no_window_loss: {about: "the paper's per-pair loss only, no chained-window loss", train: [loss.window_weight=0]}
+    no_target_standardisation: {about: "a plain linear regressor on raw targets", train: [loss.standardize_targets=false]}

@@ -27,3 +27,9 @@ evaluation:               # endovo-evaluate at this profile
 reproduce:                # make reproduce (and the evaluation's seed list)
   seeds: [0]              # CI: one seed (tests override the list)
   budgets: {}              # per-experiment training overrides on top of `train`
+ablation:                 # make ablation at this profile (tests): one evaluation-only and one trained change
+  seed: 0
+  run: null
+  changes:
+    no_time_symmetric: {about: "one pass per pair at inference, as the paper (same model)", evaluate: {time_symmetric: false}}
+    no_mirror: {about: "no mirroring augmentation", train: [augment.mirror=0]}
