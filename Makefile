@@ -40,11 +40,14 @@ generate: $(STAMP) ## Build the simulated datasets of PROFILE (default cpu) into
 train: $(STAMP) ## Train EXPERIMENT (default real_endovo) at PROFILE, tracked in MLflow
 	$(BIN)/endovo-train experiment=$(EXPERIMENT) profile=$(PROFILE) $(ARGS)
 
-reproduce: $(STAMP) ## The paper's experiment at PROFILE (default cpu): data, 4 trainings, 7 methods evaluated, report (resumable)
+reproduce: $(STAMP) ## The paper's experiment at PROFILE (default cpu): data, 4 trainings, 8 methods evaluated, report (resumable)
 	$(BIN)/python -m bench.reproduce profile=$(PROFILE) $(ARGS)
 
 ablation: $(STAMP) ## Each departure of PROFILE's realEndoVO recipe from the paper on its own -> results/ablation-PROFILE/ (resumable)
 	$(BIN)/python -m bench.ablation profile=$(PROFILE) $(ARGS)
+
+export-onnx: $(STAMP) ## A trained EndoVO's streaming step as ONNX files (fp32, int8) logged to its run: ARGS='training_run=<id>'
+	$(BIN)/endovo-export $(ARGS)
 
 evaluate: $(STAMP) ## Evaluate every method of conf/evaluate.yaml at PROFILE on the test organs (MLflow, resumable)
 	$(BIN)/endovo-evaluate profile=$(PROFILE) $(ARGS)
@@ -100,4 +103,4 @@ JOBS ?= 1
 sweep-beta: $(STAMP) ## Train EXPERIMENT at PROFILE for each loss.beta of BETAS (1,10,100,1000,auto), evaluate each -> results/sweep-beta/ (JOBS>1: parallel, via a local mlflow server)
 	$(BIN)/python -m bench.sweep_report --profile $(PROFILE) --experiment $(EXPERIMENT) --betas $(BETAS) --jobs $(JOBS) $(ARGS)
 
-.PHONY: help setup lint test test-full generate train reproduce ablation evaluate report ui bench-train bench-latency motion-signal bench-sim figures clean clean-data mlflow-server browser sweep-beta
+.PHONY: help setup lint test test-full generate train reproduce ablation export-onnx evaluate report ui bench-train bench-latency motion-signal bench-sim figures clean clean-data mlflow-server browser sweep-beta

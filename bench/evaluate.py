@@ -6,8 +6,10 @@ same test sequences and track the results in MLflow.
 
 Methods (conf/evaluate.yaml, `methods`): `learned` (a model trained by endovo-train: for each training seed
 of `seeds` (default `profile.reproduce.seeds`), the newest FINISHED training run of its experiment at the
-profile with that seed; or an explicit `checkpoint`), `trivial` (zero_motion, constant_velocity), `slam`
-(live ORB-SLAM3) and `import` (a folder of trajectory files from another system).
+profile with that seed; or an explicit `checkpoint`; with `runtime: onnx` or `onnx-int8`, EndoVO's exported
+streaming step under ONNX Runtime, frame by frame: the training run's file logged by endovo-export, else the
+checkpoint exported on the fly), `trivial` (zero_motion, constant_velocity), `slam` (live ORB-SLAM3) and
+`import` (a folder of trajectory files from another system).
 Every method gets one MLflow run in the study's experiment, a learned method one per seed (run name
 `<method>-seed<seed>`, tag `seed`), with the layout bench/report/ reads (README; the metric, tag and artifact
 names are bench/schema.py's). An evaluation that already finished with the same inputs (tag `eval_key`: the
@@ -41,6 +43,7 @@ from bench import schema
 from bench.config import ConfigError, value
 from bench.data_location import data_root as configured_data_root
 from bench.data_location import dataset_digest, repair_hint, split_folders
+from bench.export import RUNTIME_VARIANTS, RUNTIMES, deployable_file, preprocess_of, reset_every_of
 from bench.model_registry import load_trained_model
 from bench.paths import resolve_path
 from bench.run_owner import close_abandoned_runs
@@ -52,14 +55,19 @@ from endovo.data.torch_dataset import relative_pose_targets
 from endovo.evaluate import (
     ALIGNMENTS,
 )
+from endovo.onnx_runner import OnnxStreamingEndoVO, stream_relative_poses
 from endovo.predict import predict_relative_poses, trajectory_from_relatives
-from endovo.preprocess import PreprocessConfig, RGBDWindows
+from endovo.preprocess import RGBDWindows
 from endovo.trajectory import Trajectory
 
 KINDS = ("learned", "trivial", "slam", "import")
+# tags of a learned method run on its exported step (runtime onnx | onnx-int8); read by no other module
+TAG_RUNTIME = "runtime"
+TAG_ONNX_MODEL = "onnx_model"  # the exported file that was run
+TAG_ONNX_ORIGIN = "onnx_model_origin"  # training_run_artifact (logged by endovo-export) or exported (on the fly)
 # part of every evaluation key: bump when scoring changes (2: unscorable alignments keep their coverage; 3: the
-# SimCol3D and snippet-ATE protocols' rows)
-EVALUATION_VERSION = 3
+# SimCol3D and snippet-ATE protocols' rows; 4: those rows in mm, as named, not metres)
+EVALUATION_VERSION = 4
 
 
 # ---------------------------------------------------------------------------------------------- inputs
@@ -106,6 +114,9 @@ def method_specs(cfg: DictConfig) -> dict[str, dict[str, Any]]:
         if alignment not in ALIGNMENTS:
             raise ConfigError(f"config key methods.{name}.alignment: expected one of {ALIGNMENTS}, got {alignment!r}")
         spec["alignment"] = alignment
+        runtime = spec.get("runtime", "torch")  # absent from the default methods: their evaluation keys stay
+        if kind == "learned" and runtime not in RUNTIMES:
+            raise ConfigError(f"config key methods.{name}.runtime: expected one of {RUNTIMES}, got {runtime!r}")
         specs[name] = spec
     return specs
 
@@ -224,6 +235,21 @@ def load_model(checkpoint_path: Path) -> tuple[torch.nn.Module, dict[str, Any]]:
     return load_trained_model(checkpoint_path)
 
 
+def exported_step(
+    spec: dict[str, Any],
+    checkpoint: Path,
+    training_run: str | None,
+    uri: str,
+    work_dir: Path,
+    time_symmetric: bool,
+) -> tuple[Path, str]:
+    """(the exported step file a learned method with `runtime: onnx | onnx-int8` runs, where it came from);
+    bench/export.py's `deployable_file` (the training run's logged file, else exported now and logged)."""
+    return deployable_file(
+        uri, training_run, checkpoint, RUNTIME_VARIANTS[spec["runtime"]], time_symmetric, work_dir / "exports"
+    )
+
+
 def run_learned(
     spec: dict[str, Any],
     name: str,
@@ -236,21 +262,10 @@ def run_learned(
 ) -> MethodOutput:
     checkpoint = learned_checkpoint(spec, name, training_run, uri, work_dir)
     model, state = load_model(checkpoint)
-    pre = state["extra"]["preprocess"]
-    preprocess = PreprocessConfig(
-        image_size=tuple(pre["image_size"]),
-        sfs_iterations=int(pre["sfs_iterations"]),
-        sfs_slant_deg=float(pre.get("sfs_slant_deg", 0.0)),
-        sfs_tilt_deg=float(pre.get("sfs_tilt_deg", 0.0)),
+    preprocess = preprocess_of(state)
+    reset_every = reset_every_of(
+        spec.get("lstm_reset", "window"), state["extra"].get("window"), f"methods.{name}.lstm_reset"
     )
-    reset = spec.get("lstm_reset", "window")
-    reset_every = (
-        int(state["extra"].get("window", 0) or 0) - 1
-        if reset == "window"
-        else (None if reset in (None, "never") else int(reset))
-    )
-    if reset == "window" and (reset_every is None or reset_every < 1):
-        reset_every = None
     frames = RGBDWindows([t.path for t in tests], preprocess, window=2, stride=1, cache_dir=cache_dir, progress=False)
     output = MethodOutput(
         tags={
@@ -263,15 +278,25 @@ def run_learned(
     if not isinstance(symmetric, bool):
         raise ConfigError(f"config key methods.{name}.time_symmetric: expected true or false, got {symmetric!r}")
     output.tags[schema.TAG_TIME_SYMMETRIC] = str(symmetric).lower()
-    for index, test in enumerate(tqdm(tests, desc=f"{name}", unit="seq", leave=False, disable=not progress)):
-        prediction = predict_relative_poses(
-            model,
-            np.asarray(frames.rgbd(index)),
-            state["mean"],
-            float(state["translation_scale"]),
-            reset_every=reset_every,
-            time_symmetric=symmetric,
+    runner = None
+    if spec.get("runtime", "torch") != "torch":
+        model_file, origin = exported_step(spec, checkpoint, training_run, uri, work_dir, symmetric)
+        runner = OnnxStreamingEndoVO(model_file, reset_every=reset_every, image_size=preprocess.image_size)
+        output.tags.update(
+            {TAG_RUNTIME: str(spec["runtime"]), TAG_ONNX_MODEL: str(model_file), TAG_ONNX_ORIGIN: origin}
         )
+    for index, test in enumerate(tqdm(tests, desc=f"{name}", unit="seq", leave=False, disable=not progress)):
+        if runner is not None:  # frame by frame, as a controller runs the exported file
+            prediction = stream_relative_poses(runner, np.asarray(frames.rgbd(index)))
+        else:
+            prediction = predict_relative_poses(
+                model,
+                np.asarray(frames.rgbd(index)),
+                state["mean"],
+                float(state["translation_scale"]),
+                reset_every=reset_every,
+                time_symmetric=symmetric,
+            )
         gt = test.ground_truth
         output.trajectories[test.name] = trajectory_from_relatives(
             gt.timestamps, gt.poses_wc[0], prediction.relative_poses

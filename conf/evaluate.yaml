@@ -29,10 +29,15 @@ methods:
   realEndoVO: {kind: learned, experiment: real_endovo, checkpoint: null, lstm_reset: window, time_symmetric: true}
   GoogLeNet: {kind: learned, experiment: googlenet, checkpoint: null, time_symmetric: true}
   ResNet50: {kind: learned, experiment: resnet50, checkpoint: null, time_symmetric: true}
+  realEndoVO-int8: {kind: learned, experiment: real_endovo, checkpoint: null, lstm_reset: window, time_symmetric: true, runtime: onnx-int8}
   ORB-SLAM3: {kind: slam, alignment: sim3, baseline: "${orbslam3}"}
   zero_motion: {kind: trivial, method: zero_motion}
   constant_velocity: {kind: trivial, method: constant_velocity}
   # an imported SLAM output: +methods.LSD-SLAM='{kind: import, format: lsd_slam_tum, path: /runs/lsd, pattern: "{sequence}.txt"}'
+  # realEndoVO's exported streaming step under ONNX Runtime (2 threads, frame by frame, as a controller runs it;
+  # runtime: torch | onnx | onnx-int8): the training run's file logged by endovo-export, else the checkpoint exported
+  # on the fly; the deployable int8 variant is scored by default, the fp32 export on request:
+  # +methods.realEndoVO-onnx='{kind: learned, experiment: real_endovo, lstm_reset: window, time_symmetric: true, runtime: onnx}'
 run_methods: null                   # a subset of methods by name; null = all
 
 tracking:

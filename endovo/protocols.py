@@ -32,6 +32,10 @@ from evo.core.metrics import APE, RPE, PoseRelation, StatisticsType, Unit
 from evo.core.trajectory import PoseTrajectory3D
 
 SNIPPET_FRAMES = 5  # SfMLearner's snippet length, kept by Endo-SfMLearner and most endoscopic papers since
+M_TO_MM = 1000.0  # trajectories are in metres (the project's convention); the protocols' errors are reported in mm
+# an estimate whose summed squared per-frame translation is below this fraction of the reference's has no
+# translation to scale (zero motion chained through float arithmetic leaves ~1e-17 m per frame): scale 1
+NEGLIGIBLE_TRANSLATION = 1e-18
 
 
 @dataclass(frozen=True)
@@ -55,9 +59,12 @@ class SnippetATE:
 
 
 def least_squares_scale(reference: np.ndarray, estimate: np.ndarray) -> float:
-    """The s minimising |reference - s * estimate|^2 over all rows; 1 when the estimate is all zero."""
+    """The s minimising |reference - s * estimate|^2 over all rows; 1 when the estimate has no translation
+    (all zero, or float round-off against the reference: NEGLIGIBLE_TRANSLATION)."""
     denominator = float(np.sum(estimate**2))
-    return float(np.sum(reference * estimate)) / denominator if denominator > 0 else 1.0
+    if denominator <= NEGLIGIBLE_TRANSLATION * float(np.sum(reference**2)) or denominator == 0:
+        return 1.0
+    return float(np.sum(reference * estimate)) / denominator
 
 
 def _relative_translations(trajectory: PoseTrajectory3D) -> np.ndarray:
@@ -80,7 +87,7 @@ def _check(reference: PoseTrajectory3D, estimate: PoseTrajectory3D, frames: int)
 
 
 def simcol3d(reference: PoseTrajectory3D, estimate: PoseTrajectory3D) -> SimCol3D:
-    """The SimCol3D challenge protocol on associated trajectories (same length, frame i with frame i)."""
+    """The SimCol3D challenge protocol on associated trajectories in metres (same length, frame i with frame i)."""
     _check(reference, estimate, 2)
     scale = least_squares_scale(_relative_translations(reference), _relative_translations(estimate))
     gt, est = _from_identity(reference), _from_identity(estimate)
@@ -92,11 +99,12 @@ def simcol3d(reference: PoseTrajectory3D, estimate: PoseTrajectory3D) -> SimCol3
         rpe = RPE(relation, delta=1, delta_unit=Unit.frames, all_pairs=False)
         rpe.process_data((gt, est))
         numbers.append(rpe.get_statistic(StatisticsType.median))
-    return SimCol3D(ape.get_statistic(StatisticsType.median), numbers[0], numbers[1], scale)
+    return SimCol3D(ape.get_statistic(StatisticsType.median) * M_TO_MM, numbers[0] * M_TO_MM, numbers[1], scale)
 
 
 def snippet_ate(reference: PoseTrajectory3D, estimate: PoseTrajectory3D, frames: int = SNIPPET_FRAMES) -> SnippetATE:
-    """SfMLearner's snippet ATE over every window of `frames` consecutive associated frames (stride 1)."""
+    """SfMLearner's snippet ATE over every window of `frames` consecutive associated frames (stride 1), in mm
+    of trajectories in metres."""
     _check(reference, estimate, frames)
 
     def in_first_frame(poses: np.ndarray, start: int) -> np.ndarray:
@@ -110,4 +118,4 @@ def snippet_ate(reference: PoseTrajectory3D, estimate: PoseTrajectory3D, frames:
         squared = np.sum((least_squares_scale(gt, est) * est - gt) ** 2, axis=1)
         rmse.append(math.sqrt(float(np.mean(squared))))
         script.append(math.sqrt(float(np.sum(squared))) / frames)
-    return SnippetATE(float(np.mean(rmse)), float(np.mean(script)), len(rmse))
+    return SnippetATE(float(np.mean(rmse)) * M_TO_MM, float(np.mean(script)) * M_TO_MM, len(rmse))

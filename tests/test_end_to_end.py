@@ -1,5 +1,6 @@
 """`make reproduce` at the smoke profile, end to end: generate, train the four networks, run ORB-SLAM3 and the
-trivial baselines, evaluate all seven methods, build the report; then a second run that reuses everything."""
+trivial baselines, evaluate all eight methods (realEndoVO's exported int8 step included), build the report;
+then a second run that reuses everything."""
 
 from __future__ import annotations
 
@@ -14,7 +15,16 @@ from mlflow.tracking import MlflowClient
 
 from bench.paths import PROJECT_ROOT
 
-METHODS = ("simEndoVO", "realEndoVO", "GoogLeNet", "ResNet50", "ORB-SLAM3", "zero_motion", "constant_velocity")
+METHODS = (
+    "simEndoVO",
+    "realEndoVO",
+    "GoogLeNet",
+    "ResNet50",
+    "realEndoVO-int8",
+    "ORB-SLAM3",
+    "zero_motion",
+    "constant_velocity",
+)
 
 
 def reproduce(root: Path) -> subprocess.CompletedProcess:
@@ -42,7 +52,7 @@ def reproduced(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subproce
     return root, done
 
 
-def test_report_lists_all_seven_methods(reproduced: tuple[Path, subprocess.CompletedProcess]) -> None:
+def test_report_lists_every_method(reproduced: tuple[Path, subprocess.CompletedProcess]) -> None:
     root, done = reproduced
     report = (root / "report" / "report.md").read_text()
     for method in METHODS:

@@ -13,16 +13,16 @@ from endovo.protocols import least_squares_scale, simcol3d, snippet_ate
 
 
 def trajectory(steps: list[np.ndarray], yaw_deg_per_step: float = 0.0) -> PoseTrajectory3D:
-    """Camera-to-world poses chained from a non-trivial start pose: each step is a translation in the current
-    camera frame followed by a yaw about the camera's z axis."""
+    """Camera-to-world poses in metres chained from a non-trivial start pose: each step is a translation in mm
+    in the current camera frame followed by a yaw about the camera's z axis (so the answers read in mm)."""
     start = np.eye(4)
     start[:3, :3] = Rotation.from_euler("xyz", [10, -20, 30], degrees=True).as_matrix()
-    start[:3, 3] = [5.0, -3.0, 2.0]
+    start[:3, 3] = [0.05, -0.03, 0.02]
     poses = [start]
     for step in steps:
         relative = np.eye(4)
         relative[:3, :3] = Rotation.from_euler("z", yaw_deg_per_step, degrees=True).as_matrix()
-        relative[:3, 3] = step
+        relative[:3, 3] = np.asarray(step) / 1000.0
         poses.append(poses[-1] @ relative)
     return PoseTrajectory3D(poses_se3=poses, timestamps=np.arange(len(poses), dtype=float))
 
@@ -74,6 +74,9 @@ def test_a_prediction_without_translation_keeps_scale_one() -> None:
     assert sim.scale == 1.0
     assert sim.ate_median_mm == pytest.approx(6.0)  # frames 0..6 are 0, 2, ..., 12 mm off: the median is 6
     assert least_squares_scale(np.ones((3, 3)), np.zeros((3, 3))) == 1.0
+    # zero motion chained through float arithmetic: round-off, not a translation to scale
+    assert least_squares_scale(np.full((3, 3), 1e-3), np.full((3, 3), 1e-19)) == 1.0
+    assert least_squares_scale(np.full((3, 3), 1e-3), np.full((3, 3), 1e-6)) == pytest.approx(1000.0)
 
 
 def test_mismatched_or_short_trajectories_are_refused() -> None:

@@ -14,7 +14,16 @@ from bench import schema
 
 KIND_ORDER = ("learned", "slam", "import", "trivial")  # import: a SLAM output read from files
 TRADITIONAL_KINDS = ("slam", "import")
-METHOD_ORDER = ("realEndoVO", "simEndoVO", "GoogLeNet", "ResNet50", "ORB-SLAM3", "zero_motion", "constant_velocity")
+METHOD_ORDER = (
+    "realEndoVO",
+    "realEndoVO-int8",
+    "simEndoVO",
+    "GoogLeNet",
+    "ResNet50",
+    "ORB-SLAM3",
+    "zero_motion",
+    "constant_velocity",
+)
 REFERENCE_METHOD = "realEndoVO"  # the learned method drawn next to the traditional ones, as in the paper
 CLASS_ORDER = ("slow", "scan", "sharp")
 # the data's camera names (conf/camera/*.yaml, column `camera` of metrics.csv) -> how the report prints them

@@ -1,0 +1,23 @@
+"""endovo-export: a trained EndoVO's streaming step as ONNX files, logged to its training run (bench/export.py)."""
+
+from __future__ import annotations
+
+import json
+
+import hydra
+from omegaconf import DictConfig
+
+from bench.export import run
+from bench.failures import task_wrapper
+from bench.paths import CONFIG_DIR
+
+
+@hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name="export")
+@task_wrapper("endovo-export")
+def main(cfg: DictConfig) -> None:
+    summary = run(cfg)
+    print(json.dumps(summary, indent=2, default=str))
+
+
+if __name__ == "__main__":
+    main()
