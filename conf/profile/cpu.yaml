@@ -29,6 +29,13 @@ train:
   sfs_iterations: 5
 evaluation:               # endovo-evaluate at this profile
   lengths_mm: [5, 10, 20, 40, 80]   # RPE path lengths (whole mm): the paper's error-vs-length curves
+  robustness:             # make robustness (conf/robustness.yaml; under `evaluation`: no training key reads it).
+                          # Sized for 30 minutes on 2 cores (README): 2 of the 24 test sequences, 300 frames each:
+                          # a slow path ORB-SLAM3 tracks (99 % coverage as generated) and a scan path with loops
+    sequences: [stomach06_misumi_v5506_slow, stomach07_naneye_scan]
+    seeds: [0]            # one training seed per learned method
+    frame_strides: [1, 2, 3, 5]   # 10 fps -> 5, 3.3 and 2 fps
+    out_dir: results/robustness
 reproduce:                # make reproduce (and the evaluation's seed list)
   seeds: [0, 1, 2]        # every learned method is trained and evaluated once per seed
   budgets:                # per-experiment training overrides on top of `train` (logged as overrides): every

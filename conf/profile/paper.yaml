@@ -24,6 +24,11 @@ train:
   sfs_iterations: 5
 evaluation:               # endovo-evaluate at this profile
   lengths_mm: [10, 20, 50, 100, 200, 400]   # RPE path lengths (whole mm): the paper's error-vs-length curves
+  robustness:             # make robustness at this profile: every test sequence, every seed
+    sequences: null       # null = all
+    seeds: ${profile.reproduce.seeds}
+    frame_strides: [1, 3, 6, 15]  # the cameras' 30 fps -> 10, 5 and 2 fps (NanEye's 44 -> 14.7, 7.3, 2.9)
+    out_dir: results/robustness-paper
 reproduce:                # make reproduce (and the evaluation's seed list)
   seeds: [0, 1, 2]
   budgets: {}              # per-experiment training overrides on top of `train`

@@ -24,6 +24,11 @@ train:                    # endovo-train at this profile
   sfs_iterations: 5
 evaluation:               # endovo-evaluate at this profile
   lengths_mm: [1, 2, 4]   # RPE path lengths (whole mm): the paper's error-vs-length curves
+  robustness:             # make robustness at this profile (tests): one 8-frame test sequence
+    sequences: [stomach01_naneye_slow]
+    seeds: [0]
+    frame_strides: [1, 2, 3]
+    out_dir: results/robustness-smoke
 reproduce:                # make reproduce (and the evaluation's seed list)
   seeds: [0]              # CI: one seed (tests override the list)
   budgets: {}              # per-experiment training overrides on top of `train`
