@@ -31,7 +31,6 @@ import mlflow
 import numpy as np
 import pandas as pd
 import torch
-from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig
 from tqdm import tqdm
@@ -49,7 +48,7 @@ from bench.paths import resolve_path
 from bench.run_owner import close_abandoned_runs
 from bench.scoring import MethodOutput, TestSequence, score_method, summary_metrics
 from bench.simulated_data import generate_simulated
-from bench.tracking import ensure_experiment, standard_tags, tracked_run, tracking_uri
+from bench.tracking import ensure_experiment, finished_training_run, standard_tags, tracked_run, tracking_uri
 from endovo.data.format import read_meta, read_sequence
 from endovo.data.torch_dataset import relative_pose_targets
 from endovo.evaluate import (
@@ -202,15 +201,7 @@ def jobs_of(spec: dict[str, Any], name: str, uri: str, profile: str, seeds: list
 
 def given_training_run(uri: str, run_id: str, name: str) -> str:
     """`methods.<name>.training_run`, checked to be a FINISHED training run of the store before anything runs."""
-    try:
-        run = MlflowClient(uri).get_run(run_id)
-    except MlflowException:
-        raise ConfigError(f"config key methods.{name}.training_run: no run {run_id!r} in {uri}") from None
-    if run.data.tags.get(schema.TAG_RUN_TYPE) != schema.RUN_TYPE_TRAINING or run.info.status != "FINISHED":
-        raise ConfigError(
-            f"config key methods.{name}.training_run: run {run_id} is not a FINISHED training run "
-            f"(type {run.data.tags.get(schema.TAG_RUN_TYPE)!r}, status {run.info.status})"
-        )
+    finished_training_run(uri, run_id, f"methods.{name}.training_run")
     return run_id
 
 

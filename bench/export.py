@@ -24,7 +24,7 @@ from bench import schema
 from bench.config import ConfigError, value
 from bench.model_registry import load_trained_model
 from bench.paths import resolve_path
-from bench.tracking import tracking_uri
+from bench.tracking import finished_training_run, tracking_uri
 from endovo.data.errors import DatasetError
 from endovo.export import VARIANT_FILES, export_step, quantize_step, step_metadata
 from endovo.models.endovo_net import EndoVO
@@ -110,15 +110,7 @@ def checkpoint_key(path: Path) -> str:
 
 def training_checkpoint(uri: str, run_id: str, work_dir: Path) -> Path:
     """The best checkpoint of a FINISHED training run, downloaded into `work_dir`."""
-    try:
-        run = MlflowClient(uri).get_run(run_id)
-    except MlflowException:
-        raise ConfigError(f"config key training_run: no run {run_id!r} in {uri}") from None
-    if run.data.tags.get(schema.TAG_RUN_TYPE) != schema.RUN_TYPE_TRAINING or run.info.status != "FINISHED":
-        raise ConfigError(
-            f"config key training_run: run {run_id} is not a FINISHED training run "
-            f"(type {run.data.tags.get(schema.TAG_RUN_TYPE)!r}, status {run.info.status})"
-        )
+    finished_training_run(uri, run_id, "training_run")
     target = work_dir / "training" / run_id
     target.mkdir(parents=True, exist_ok=True)
     return Path(
