@@ -26,9 +26,11 @@ from pathlib import Path
 from typing import Any
 
 import pandas as pd
+from mlflow import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 
 from baselines.trivial import TRIVIAL_METHODS
+from bench import schema
 from bench.config import ConfigError, compose_config, value
 from bench.failures import EXIT_NON_FINITE, EXIT_USER_ERROR, user_errors_exit
 from bench.paths import PROJECT_ROOT
@@ -200,6 +202,12 @@ def ablation_markdown(rows: pd.DataFrame, study: str, seed: int, reference_mm: f
     return "\n".join(lines)
 
 
+def mark_change(training: dict[str, Any], name: str) -> None:
+    """Tag a change's training run (new or reused) with the change's name, so that the evaluation's search for
+    the newest training of the recipe (bench/evaluate.py find_training_run) passes over it."""
+    MlflowClient(str(training["tracking_uri"])).set_tag(str(training["run_id"]), schema.TAG_ABLATION_CHANGE, name)
+
+
 def ablate(profile: str, stages: dict[str, list[str]] | None = None) -> dict[str, Any]:
     """Train what is not trained yet, evaluate every entry, build the report and the ablation table."""
     from bench import evaluate, generate, report, train
@@ -220,6 +228,8 @@ def ablate(profile: str, stages: dict[str, list[str]] | None = None) -> dict[str
         started = _step(number, total, f"train {name}, seed {seed}{changed}")
         cfg = compose_config("train", [*base_train, *budget, *stages["train"], *overrides, f"seed={seed}"])
         trainings[name] = train.run(cfg)
+        if name != FINAL:  # a departure from the recipe: never picked as "the" training by make evaluate
+            mark_change(trainings[name], name)
         timings[f"train {name}"] = time.perf_counter() - started
     started = _step(total - 1, total, "evaluate every entry with the trivial baselines on the test organs")
     study = f"ablation-{profile}"

@@ -126,7 +126,9 @@ def method_specs(cfg: DictConfig) -> dict[str, dict[str, Any]]:
 def find_training_run(uri: str, experiment: str, profile: str, seed: int | None = None) -> mlflow.entities.Run:
     """The newest FINISHED training run of `experiment` at `profile` (the one `make reproduce` just trained),
     with training seed `seed` when given: tag `seed`, or for a run logged before runs were tagged, its logged
-    config's param `seed`. None: any seed."""
+    config's param `seed`. None: any seed. A study's departures from the recipe share the experiment but are
+    never "the" training: a beta-sweep job (tag sweep_id) and a make-ablation change (tag ablation_change) are
+    skipped, so that `make evaluate` after `make ablation` still scores the recipe."""
     client = MlflowClient(uri)
     found = client.get_experiment_by_name(experiment)
     if found is None:
@@ -141,17 +143,30 @@ def find_training_run(uri: str, experiment: str, profile: str, seed: int | None 
     )
     for filter_string in filters:
         runs = client.search_runs(
-            [found.experiment_id], filter_string=filter_string, order_by=["attributes.start_time DESC"], max_results=1
+            [found.experiment_id], filter_string=filter_string, order_by=["attributes.start_time DESC"]
         )
-        if runs:
-            return runs[0]
+        recipe = [r for r in runs if is_recipe_training(r)]
+        if recipe:
+            return recipe[0]
+    skipped = " (beta-sweep jobs and make-ablation changes do not count)"
     if seed is None:
-        raise ConfigError(f"no FINISHED {experiment!r} training run at profile {profile!r} in {uri}: train it first")
+        raise ConfigError(
+            f"no FINISHED {experiment!r} training run at profile {profile!r} in {uri}{skipped}: train it first"
+        )
     raise ConfigError(
         f"no FINISHED {experiment!r} training run at profile {profile!r} with seed {seed} (tag "
-        f"{schema.TAG_SEED}={seed}) in {uri}: train it first (endovo-train experiment={experiment} "
+        f"{schema.TAG_SEED}={seed}) in {uri}{skipped}: train it first (endovo-train experiment={experiment} "
         f"profile={profile} seed={seed}), or evaluate fewer seeds (config key seeds)"
     )
+
+
+def is_recipe_training(run: mlflow.entities.Run) -> bool:
+    """A training run of the recipe itself: not a sweep's parent or job, not an ablation's change (a run logged
+    before runs had a run_type tag counts as training)."""
+    tags = run.data.tags
+    if tags.get(schema.TAG_RUN_TYPE, schema.RUN_TYPE_TRAINING) != schema.RUN_TYPE_TRAINING:
+        return False
+    return not {schema.TAG_SWEEP_ID, schema.TAG_ABLATION_CHANGE} & tags.keys()
 
 
 def evaluation_seeds(cfg: DictConfig) -> list[int]:

@@ -13,9 +13,11 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from mlflow import MlflowClient
 
 from bench.ablation import FINAL, ablation_plan, method_specs
 from bench.config import ConfigError, compose_config
+from bench.evaluate import find_training_run
 from bench.paths import PROJECT_ROOT
 from bench.reproduce import route_overrides
 from bench.train import training_key
@@ -122,6 +124,12 @@ def test_a_smoke_ablation_tables_every_entry_from_the_report_and_reuses_everythi
     table = (tmp_path / "report" / "ablation.md").read_text()
     assert "| `no_mirror` | no mirroring augmentation |" in table
     assert (tmp_path / "report" / "report.md").is_file()
+    # the trained change is tagged as one, so that make evaluate still finds the recipe's training
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    client = MlflowClient(uri)
+    assert client.get_run(rows.loc["no_mirror", "training_run"]).data.tags["ablation_change"] == "no_mirror"
+    assert "ablation_change" not in client.get_run(rows.loc[FINAL, "training_run"]).data.tags
+    assert find_training_run(uri, "real_endovo", "smoke", 0).info.run_id == rows.loc[FINAL, "training_run"]
 
     again = ablate(tmp_path)
     assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]

@@ -127,3 +127,26 @@ def test_a_training_run_without_a_seed_tag_is_found_by_its_logged_seed(trained) 
         assert find_training_run(store_uri(folder), "real_endovo", "smoke", 0).info.run_id == training[0]
     finally:
         client.set_tag(training[1], "seed", "1")
+
+
+@pytest.mark.parametrize(
+    "tags",
+    [{"ablation_change": "no_mirror"}, {"sweep_id": "abc123"}, {"run_type": "sweep"}],
+    ids=["ablation-change", "sweep-job", "sweep-parent"],
+)
+def test_a_newer_study_run_is_not_taken_for_the_recipes_training(trained, tags: dict[str, str]) -> None:
+    """make ablation and make sweep-beta train departures from the recipe in the same experiment; the newest
+    training the evaluation looks up must still be the recipe's, else `make evaluate` scores an ablation."""
+    folder, training = trained
+    client = MlflowClient(store_uri(folder))
+    experiment = client.get_experiment_by_name("real_endovo").experiment_id
+    base = {"profile": "smoke", "seed": "0", "run_type": "training", "method": "realEndoVO"}
+    newer = client.create_run(experiment, tags={**base, **tags}, run_name="study-departure")
+    client.set_terminated(newer.info.run_id, "FINISHED")
+    try:
+        assert find_training_run(store_uri(folder), "real_endovo", "smoke", 0).info.run_id == training[0]
+        client.delete_tag(newer.info.run_id, next(iter(tags)))
+        client.set_tag(newer.info.run_id, "run_type", "training")
+        assert find_training_run(store_uri(folder), "real_endovo", "smoke", 0).info.run_id == newer.info.run_id
+    finally:
+        client.delete_run(newer.info.run_id)
