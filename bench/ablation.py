@@ -22,7 +22,6 @@ import re
 import sys
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import pandas as pd
@@ -33,12 +32,12 @@ from baselines.trivial import TRIVIAL_METHODS
 from bench import schema
 from bench.config import ConfigError, compose_config, value
 from bench.failures import EXIT_NON_FINITE, EXIT_USER_ERROR, user_errors_exit
-from bench.paths import PROJECT_ROOT
 from bench.report import ReportError
 from bench.report.build import ReportResult
 from bench.report.markdown import markdown_table
 from bench.report.tables import curve_column
 from bench.reproduce import experiment_budget, route_overrides
+from bench.stages import done_line, shown, step
 from endovo.atomic import write_text_atomically
 from endovo.train import NonFiniteLossError
 
@@ -218,20 +217,20 @@ def ablate(profile: str, stages: dict[str, list[str]] | None = None) -> dict[str
     seed, changes = ablation_plan(plan_cfg)
     trained = [c for c in changes if c.train]
     total, timings = 4 + len(trained), {}
-    started = _step(1, total, f"data ({profile} profile)")
+    started = step(1, total, f"data ({profile} profile)")
     generate.run(compose_config("generate", [f"profile={profile}", *stages["generate"]]))
     timings["generate"] = time.perf_counter() - started
     trainings: dict[str, dict[str, Any]] = {}
     budget = experiment_budget(profile, EXPERIMENT)
     for number, (name, overrides) in enumerate([(FINAL, []), *((c.name, c.train) for c in trained)], start=2):
         changed = f" ({' '.join(overrides)})" if overrides else ""
-        started = _step(number, total, f"train {name}, seed {seed}{changed}")
+        started = step(number, total, f"train {name}, seed {seed}{changed}")
         cfg = compose_config("train", [*base_train, *budget, *stages["train"], *overrides, f"seed={seed}"])
         trainings[name] = train.run(cfg)
         if name != FINAL:  # a departure from the recipe: never picked as "the" training by make evaluate
             mark_change(trainings[name], name)
         timings[f"train {name}"] = time.perf_counter() - started
-    started = _step(total - 1, total, "evaluate every entry with the trivial baselines on the test organs")
+    started = step(total - 1, total, "evaluate every entry with the trivial baselines on the test organs")
     study = f"ablation-{profile}"
     eval_cfg = compose_config("evaluate", [f"profile={profile}", f"study={study}", *stages["evaluate"]])
     specs = method_specs(
@@ -244,7 +243,7 @@ def ablate(profile: str, stages: dict[str, list[str]] | None = None) -> dict[str
     OmegaConf.update(eval_cfg, "run_methods", [*specs, *TRIVIAL_METHODS], force_add=True)
     evaluated = evaluate.run(eval_cfg)
     timings["evaluate"] = time.perf_counter() - started
-    started = _step(total, total, "report and ablation table")
+    started = step(total, total, "report and ablation table")
     report_cfg = compose_config("report", [f"study={study}", *stages["report"]])
     built = report.run(report_cfg)
     reference = built.uncertainty.length_mm if built.uncertainty and built.uncertainty.length_mm else None
@@ -264,19 +263,13 @@ def ablate(profile: str, stages: dict[str, list[str]] | None = None) -> dict[str
     }
 
 
-def _step(number: int, total: int, text: str) -> float:
-    print(f"\n=== [{number}/{total}] {text}", flush=True)
-    return time.perf_counter()
-
-
 def main(argv: list[str] | None = None) -> int:
     # a user error: `ablation: error: ...` and exit 2 (ConfigError, DatasetError, ReportError) or 3 (NaN loss)
     with user_errors_exit("ablation", {ReportError: EXIT_USER_ERROR, NonFiniteLossError: EXIT_NON_FINITE}):
         profile, stages = route_overrides(sys.argv[1:] if argv is None else argv, extra=(KEY,))
         summary = ablate(profile, stages)
-    print("\n=== done: " + ", ".join(f"{k} {v:.0f} s" for k, v in summary["timings_s"].items()))
-    table = Path(summary["table"])
-    print(f"table:  {table.relative_to(PROJECT_ROOT) if table.is_relative_to(PROJECT_ROOT) else table}")
+    print(done_line(summary["timings_s"]))
+    print(f"table:  {shown(summary['table'])}")
     print(f"runs:   {summary['evaluated']['tracking_uri']} (browse them with `make ui`)")
     return 0
 

@@ -14,15 +14,14 @@ from __future__ import annotations
 
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
 from omegaconf import ListConfig, OmegaConf
 
 from bench.config import ConfigError, compose_config
 from bench.failures import EXIT_NON_FINITE, EXIT_USER_ERROR, user_errors_exit
-from bench.paths import PROJECT_ROOT
 from bench.report import ReportError
+from bench.stages import done_line, shown, step
 from endovo.train import NonFiniteLossError
 
 EXPERIMENTS = ("real_endovo", "sim_endovo", "googlenet", "resnet50")
@@ -91,11 +90,6 @@ def training_seeds(profile: str, train_overrides: list[str]) -> list[int]:
     return [int(s) for s in seeds]
 
 
-def step(number: int, total: int, text: str) -> float:
-    print(f"\n=== [{number}/{total}] {text}", flush=True)
-    return time.perf_counter()
-
-
 def reproduce(profile: str, stages: dict[str, list[str]] | None = None) -> dict[str, Any]:
     """Run every step; returns the training and evaluation summaries, the report and the timings."""
     from bench import evaluate, generate, report, train
@@ -143,9 +137,8 @@ def main(argv: list[str] | None = None) -> int:
     with user_errors_exit("reproduce", {ReportError: EXIT_USER_ERROR, NonFiniteLossError: EXIT_NON_FINITE}):
         profile, stages = route_overrides(sys.argv[1:] if argv is None else argv)
         summary = reproduce(profile, stages)
-    print("\n=== done: " + ", ".join(f"{k} {v:.0f} s" for k, v in summary["timings_s"].items()))
-    report_md = Path(summary["report"].report_md)
-    print(f"report: {report_md.relative_to(PROJECT_ROOT) if report_md.is_relative_to(PROJECT_ROOT) else report_md}")
+    print(done_line(summary["timings_s"]))
+    print(f"report: {shown(summary['report'].report_md)}")
     print(f"runs:   {summary['evaluated']['tracking_uri']} (browse them with `make ui`)")
     return 0
 

@@ -32,7 +32,7 @@ from bench.data_location import dataset_digest, repair_hint, split_folders
 from bench.environment import usable_cores
 from bench.evaluate import evaluation_seeds, jobs_of, load_test_sequences, method_specs
 from bench.failures import user_errors_exit
-from bench.paths import PROJECT_ROOT, resolve_path
+from bench.paths import resolve_path
 from bench.report.uncertainty import reference_length
 from bench.robustness_data import prepare_levels, subset_specs
 from bench.robustness_eval import Context, Outcome, check_kinds, evaluate_level
@@ -40,13 +40,9 @@ from bench.robustness_plan import perturbations, sequence_subset
 from bench.robustness_report import StudyInfo, study_rows, write_outputs
 from bench.schema import EVAL_ATE_RMSE_MM, EVAL_COVERAGE
 from bench.simulated_data import generate_simulated
+from bench.stages import done_line, shown, step
 from bench.tracking import ensure_experiment, tracking_uri
 from endovo.sim.build import sequence_path
-
-
-def _step(number: int, total: int, text: str) -> float:
-    print(f"\n=== [{number}/{total}] {text}", flush=True)
-    return time.perf_counter()
 
 
 def _lengths(cfg: DictConfig) -> list[float]:
@@ -94,7 +90,7 @@ def _study(cfg: DictConfig, command: str) -> dict[str, Any]:
     jobs = [job for name, spec in specs.items() for job in jobs_of(spec, name, uri, profile, seeds)]
     check_kinds(jobs)
 
-    started = _step(1, 3, f"data: the test subset ({profile} profile) under {len(chosen)} perturbations")
+    started = step(1, 3, f"data: the test subset ({profile} profile) under {len(chosen)} perturbations")
     generate_simulated(cfg, data_root, seed_key="data_seed")  # cached: no work when the data exists
     subset = subset_specs(cfg, names)
     workers = typed_value(cfg, "workers", int, optional=True) or usable_cores()
@@ -118,7 +114,7 @@ def _study(cfg: DictConfig, command: str) -> dict[str, Any]:
     )
     ensure_experiment(study, uri)
     total = len(jobs) * len(levels)
-    started = _step(2, 3, f"evaluate {len(jobs)} method runs on {len(levels)} levels: {total} evaluations")
+    started = step(2, 3, f"evaluate {len(jobs)} method runs on {len(levels)} levels: {total} evaluations")
     outcomes = []
     for data in levels:  # a level at a time: each perturbation's numbers are complete as soon as its levels are
         tests = load_test_sequences(data.folders)
@@ -127,7 +123,7 @@ def _study(cfg: DictConfig, command: str) -> dict[str, Any]:
             print(_progress_line(len(outcomes), total, outcomes[-1], time.perf_counter() - started), flush=True)
     timings["evaluation"] = time.perf_counter() - started
 
-    started = _step(3, 3, "robustness.csv, figures and report.md from the tracked runs")
+    started = step(3, 3, "robustness.csv, figures and report.md from the tracked runs")
     asked = typed_value(cfg, "reference_length_mm", float)
     reference = reference_length(lengths, asked)
     rows = study_rows(uri, outcomes, chosen, reference)
@@ -175,9 +171,8 @@ def main(argv: list[str] | None = None) -> int:
                 raise ConfigError(f"argument {arg!r}: expected key=value (e.g. profile=smoke)")
         cfg = compose_config("robustness", args)
         summary = run_study(cfg, "python -m bench.robustness " + " ".join(shlex.quote(a) for a in args))
-    print("\n=== done: " + ", ".join(f"{k} {v:.0f} s" for k, v in summary["timings_s"].items()))
-    out = Path(summary["out_dir"])
-    print(f"report: {out.relative_to(PROJECT_ROOT) if out.is_relative_to(PROJECT_ROOT) else out}/report.md")
+    print(done_line(summary["timings_s"]))
+    print(f"report: {shown(Path(summary['out_dir']) / 'report.md')}")
     print(f"runs:   {summary['tracking_uri']}, experiment {summary['study']} (browse them with `make ui`)")
     return 0
 

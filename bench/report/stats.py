@@ -139,16 +139,23 @@ def _verdict_line(method: str, comparisons: Sequence[tuple[str, Comparison]]) ->
     return f"Verdict: {method} does not beat {', '.join(unbeaten)} in translation RPE{at}{also}."
 
 
-def comparison_lines(
-    summary: pd.DataFrame, lengths: Sequence[float], reference_mm: float, per_sequence: pd.DataFrame | None = None
-) -> list[str]:
-    """Every learned (and SLAM) method measured against each trivial baseline, with a verdict (`compare_pair`)."""
+def baselines_and_contenders(summary: pd.DataFrame) -> tuple[list[pd.Series], list[pd.Series]]:
+    """The summary's rows split into the trivial baselines and the methods judged against them (learned and
+    traditional ones)."""
     baselines = [row for _, row in summary.iterrows() if row["method"] in TRIVIAL_METHODS or row["kind"] == "trivial"]
     contenders = [
         row
         for _, row in summary.iterrows()
         if row["kind"] in ("learned", *TRADITIONAL_KINDS) and row["method"] not in TRIVIAL_METHODS
     ]
+    return baselines, contenders
+
+
+def comparison_lines(
+    summary: pd.DataFrame, lengths: Sequence[float], reference_mm: float, per_sequence: pd.DataFrame | None = None
+) -> list[str]:
+    """Every learned (and SLAM) method measured against each trivial baseline, with a verdict (`compare_pair`)."""
+    baselines, contenders = baselines_and_contenders(summary)
     if not baselines:
         return [
             "No trivial baseline (zero_motion, constant_velocity) is in this study, so whether learning "
@@ -324,12 +331,7 @@ def judgements(
     RPE (`compare_pair` with the sign test on `primary`, the rows under each method's own alignment), ATE
     without alignment (`compare_ate` on `frame`, the rows of every alignment) and the Sim(3) ATE against
     constant_velocity. Empty when the summary has no trivial baseline or nothing to compare with one."""
-    baselines = [row for _, row in summary.iterrows() if row["method"] in TRIVIAL_METHODS or row["kind"] == "trivial"]
-    contenders = [
-        row
-        for _, row in summary.iterrows()
-        if row["kind"] in ("learned", *TRADITIONAL_KINDS) and row["method"] not in TRIVIAL_METHODS
-    ]
+    baselines, contenders = baselines_and_contenders(summary)
     if not baselines:
         return []
     return [_judge(row, baselines, lengths, reference_mm, primary, frame, ate) for row in contenders]

@@ -51,7 +51,6 @@ import re
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -59,6 +58,7 @@ from endovo.camera import CameraModel
 from endovo.data.errors import DatasetError
 from endovo.data.format import decode_rgb, size_checked
 from endovo.data.sequence import FileFrames, Sequence
+from endovo.data.source_files import list_numbered, read_lines, read_uint16_image
 
 POSES_FILE = "pose.txt"
 CONFIG_FILE = "config.ini"
@@ -131,20 +131,11 @@ _INTEGER_KEYS = ("width", "height")
 _FLOAT_KEYS = ("cx", "cy", "a0", "a1", "a2", "a3", "a4", "c", "d", "e")
 
 
-def _read_lines(path: Path) -> list[str]:
-    if not path.is_file():
-        raise DatasetError(path, "file not found")
-    try:
-        return path.read_text(encoding="utf-8-sig").splitlines()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DatasetError(path, f"cannot read file ({exc})") from None
-
-
 def read_omni_calibration(path: str | Path) -> OmniCalibration:
     """Omnidirectional intrinsics from a file in the C3VD renderer's config.ini syntax, strictly validated."""
     path = Path(path)
     found: dict[str, tuple[str, int]] = {}
-    for line_no, raw in enumerate(_read_lines(path), start=1):
+    for line_no, raw in enumerate(read_lines(path), start=1):
         text = "".join(raw.split())  # the renderer's parser drops all whitespace
         if not text or text.startswith(";"):
             continue
@@ -212,7 +203,7 @@ def read_c3vd_poses(path: Path) -> tuple[np.ndarray, list[int]]:
     """pose.txt as (N, 4, 4) camera-to-world poses in metres, and the line number of each, strictly validated."""
     poses: list[np.ndarray] = []
     line_numbers: list[int] = []
-    for line_no, raw in enumerate(_read_lines(path), start=1):
+    for line_no, raw in enumerate(read_lines(path), start=1):
         if not raw.strip():
             continue
         fields = [f.strip() for f in raw.split(",")]
@@ -254,22 +245,6 @@ def read_c3vd_poses(path: Path) -> tuple[np.ndarray, list[int]]:
     return np.stack(poses), line_numbers
 
 
-def _list_numbered(folder: Path, pattern: re.Pattern[str], what: str) -> list[Path]:
-    """Files matching `pattern` sorted by their number, which must run 0, 1, ... without gaps or repeats."""
-    numbered = sorted((int(m.group(1)), p) for p in folder.iterdir() if (m := pattern.match(p.name)))
-    if not numbered:
-        raise DatasetError(folder, f"no {what} files matching {pattern.pattern}")
-    indices = [i for i, _ in numbered]
-    if indices != list(range(len(indices))):
-        missing = sorted(set(range(indices[-1] + 1)) - set(indices))
-        repeated = sorted({i for i in indices if indices.count(i) > 1})
-        raise DatasetError(
-            folder,
-            f"{what} numbers must run from 0 without gaps or repeats; missing {missing[:10]}, repeated {repeated[:10]}",
-        )
-    return [p for _, p in numbered]
-
-
 def _detect_layout(root: Path) -> str:
     flat = any(LAYOUTS["c3vd"][1].match(p.name) for p in root.iterdir())
     v2 = (root / "rgb").is_dir()
@@ -282,11 +257,7 @@ def _detect_layout(root: Path) -> str:
 
 def decode_c3vd_depth(path: Path) -> np.ndarray:
     """A C3VD 16-bit depth TIFF as (H, W) float32 metres, 0 where C3VD has no measurement."""
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise DatasetError(path, "cannot read depth image (missing or not a decodable image)")
-    if image.dtype != np.uint16 or image.ndim != 2:
-        raise DatasetError(path, f"depth must be a single-channel 16-bit TIFF, got {image.dtype} {image.shape}")
+    image = read_uint16_image(path, "TIFF")
     valid = (image > 0) & (image < DEPTH_MAX_VALUE)
     return np.where(valid, image.astype(np.float32) / np.float32(DEPTH_UNITS_PER_METRE), np.float32(0.0))
 
@@ -307,7 +278,7 @@ def load_c3vd(
         raise DatasetError(root, "dataset folder not found")
     layout = _detect_layout(root)
     rgb_folder, rgb_pattern, depth_folder, depth_pattern = LAYOUTS[layout]
-    frames = _list_numbered(root / rgb_folder, rgb_pattern, "frame")
+    frames = list_numbered(root / rgb_folder, rgb_pattern, "frame")
     poses_path = root / POSES_FILE
     poses, line_numbers = read_c3vd_poses(poses_path)
     if len(poses) > len(frames):
@@ -319,7 +290,7 @@ def load_c3vd(
     depth_dir = root / depth_folder
     depth_paths: list[Path] = []
     if with_depth and depth_dir.is_dir() and any(depth_pattern.match(p.name) for p in depth_dir.iterdir()):
-        depth_paths = _list_numbered(depth_dir, depth_pattern, "depth map")
+        depth_paths = list_numbered(depth_dir, depth_pattern, "depth map")
         if len(depth_paths) != len(frames):
             raise DatasetError(depth_dir, f"{len(depth_paths)} depth maps for {len(frames)} frames")
 

@@ -38,6 +38,7 @@ from endovo.camera import CameraModel
 from endovo.data.errors import DatasetError
 from endovo.data.format import decode_rgb, size_checked
 from endovo.data.sequence import FileFrames, Sequence
+from endovo.data.source_files import read_lines
 from endovo.geometry import compose_poses, poses_from_translations_quaternions
 
 FRAMES_DIR = "train_frame"
@@ -57,15 +58,6 @@ def unity_to_opencv_pose(position_xyz: np.ndarray, quaternion_xyzw: np.ndarray) 
     return compose_poses(compose_poses(_FLIP_Y, unity_wc), _FLIP_Y)
 
 
-def _read_text(path: Path) -> list[str]:
-    if not path.is_file():
-        raise DatasetError(path, "file not found")
-    try:
-        return path.read_text(encoding="utf-8-sig").splitlines()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DatasetError(path, f"cannot read file ({exc})") from None
-
-
 def _parse_numbers(path: Path, text: str, count: int, line: int) -> list[float]:
     fields = [f.strip() for f in text.split(",")]
     if len(fields) != count:
@@ -81,7 +73,7 @@ def _parse_numbers(path: Path, text: str, count: int, line: int) -> list[float]:
 
 def read_unity_poses(path: Path) -> tuple[np.ndarray, list[int]]:
     """Rows of camera_poses.csv, validated: (N, 8) values, and the line number of each row."""
-    lines = _read_text(path)
+    lines = read_lines(path)
     if not lines or [f.strip() for f in lines[0].split(",")] != POSES_HEADER:
         found = lines[0] if lines else "an empty file"
         raise DatasetError(path, f"expected the header {','.join(POSES_HEADER)!r}, found {found!r}", 1)
@@ -107,7 +99,7 @@ def read_unity_poses(path: Path) -> tuple[np.ndarray, list[int]]:
 
 def read_unity_intrinsics(path: Path) -> tuple[float, float, float, float]:
     """fx, fy, cx, cy from a one-line camera_intrinsics.txt holding K row by row."""
-    lines = [(n, text) for n, text in enumerate(_read_text(path), start=1) if text.strip()]
+    lines = [(n, text) for n, text in enumerate(read_lines(path), start=1) if text.strip()]
     if len(lines) != 1:
         raise DatasetError(path, f"expected one line `fx,0,cx,0,fy,cy,0,0,1`, found {len(lines)} non-empty lines")
     line_no, text = lines[0]

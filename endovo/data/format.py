@@ -17,8 +17,9 @@ import hashlib
 import json
 import shutil
 import uuid
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import cv2
 import numpy as np
@@ -28,6 +29,7 @@ from endovo.atomic import replace_folder
 from endovo.camera import CameraModel
 from endovo.data.errors import DatasetError
 from endovo.data.sequence import FileFrames, Sequence
+from endovo.data.source_files import read_uint16_image
 from endovo.data.tum import format_tum_trajectory, read_tum_trajectory
 
 FORMAT_VERSION = 1
@@ -57,12 +59,7 @@ def decode_rgb(path: Path) -> np.ndarray:
 
 def make_depth_decoder(scale: float):
     def decode_depth(path: Path) -> np.ndarray:
-        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if image is None:
-            raise DatasetError(path, "cannot read depth image (missing or not a decodable image)")
-        if image.dtype != np.uint16 or image.ndim != 2:
-            raise DatasetError(path, f"depth must be a single-channel 16-bit PNG, got {image.dtype} {image.shape}")
-        return image.astype(np.float32) / np.float32(scale)
+        return read_uint16_image(path, "PNG").astype(np.float32) / np.float32(scale)
 
     return decode_depth
 
@@ -113,13 +110,20 @@ class SequenceWriter:
     def add_frame(self, timestamp: float, pose_wc: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray | None) -> None:
         index = len(self.timestamps)
         if rgb.shape != (self.camera.height, self.camera.width, 3) or rgb.dtype != np.uint8:
-            raise ValueError(f"frame {index}: rgb must be uint8 {self.camera.height}x{self.camera.width}x3, got {rgb.dtype} {rgb.shape}")
+            raise ValueError(
+                f"frame {index}: rgb must be uint8 {self.camera.height}x{self.camera.width}x3, "
+                f"got {rgb.dtype} {rgb.shape}"
+            )
         if not cv2.imwrite(str(self.tmp_dir / "rgb" / frame_name(index)), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
             raise OSError(f"could not write {self.tmp_dir / 'rgb' / frame_name(index)}")
         if self.with_depth:
             if depth_m is None or depth_m.shape != (self.camera.height, self.camera.width):
-                raise ValueError(f"frame {index}: a depth map of shape {(self.camera.height, self.camera.width)} is required")
-            if not cv2.imwrite(str(self.tmp_dir / "depth" / frame_name(index)), encode_depth(depth_m, self.depth_scale)):
+                raise ValueError(
+                    f"frame {index}: a depth map of shape {(self.camera.height, self.camera.width)} is required"
+                )
+            if not cv2.imwrite(
+                str(self.tmp_dir / "depth" / frame_name(index)), encode_depth(depth_m, self.depth_scale)
+            ):
                 raise OSError(f"could not write depth of frame {index}")
         self.timestamps.append(float(timestamp))
         self.poses.append(np.asarray(pose_wc, dtype=np.float64))
@@ -147,7 +151,7 @@ class SequenceWriter:
     def abort(self) -> None:
         shutil.rmtree(self.tmp_dir, ignore_errors=True)
 
-    def __enter__(self) -> "SequenceWriter":
+    def __enter__(self) -> SequenceWriter:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
@@ -238,7 +242,8 @@ def size_checked(
         image = decode(path)
         if image.shape[:2] != (camera.height, camera.width):
             raise DatasetError(
-                path, f"{kind} image is {image.shape[1]}x{image.shape[0]} but {expected_from} {camera.width}x{camera.height}"
+                path,
+                f"{kind} image is {image.shape[1]}x{image.shape[0]} but {expected_from} {camera.width}x{camera.height}",
             )
         return image
 

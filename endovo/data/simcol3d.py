@@ -38,7 +38,6 @@ import re
 from dataclasses import replace
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from endovo.camera import CameraModel
@@ -46,6 +45,7 @@ from endovo.data.endoslam import unity_to_opencv_pose
 from endovo.data.errors import DatasetError
 from endovo.data.format import decode_rgb, read_camera_yaml, size_checked
 from endovo.data.sequence import FileFrames, Sequence
+from endovo.data.source_files import list_numbered, read_lines, read_uint16_image
 from endovo.data.tum import parse_tum_lines
 
 CAMERA_FILE = "cam.txt"
@@ -68,18 +68,9 @@ def rotations_file(sequence: str) -> str:
     return f"SavedRotationQuaternion_{sequence}.txt"
 
 
-def _read_lines(path: Path) -> list[str]:
-    if not path.is_file():
-        raise DatasetError(path, "file not found")
-    try:
-        return path.read_text(encoding="utf-8-sig").splitlines()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DatasetError(path, f"cannot read file ({exc})") from None
-
-
 def _read_rows(path: Path, columns: int) -> tuple[list[int], np.ndarray]:
     """Whitespace- (or comma-) separated rows of `columns` finite numbers, with their line numbers."""
-    line_numbers, rows = parse_tum_lines(path, _read_lines(path), columns)
+    line_numbers, rows = parse_tum_lines(path, read_lines(path), columns)
     if len(rows) == 0:
         raise DatasetError(path, "no rows")
     return line_numbers, rows
@@ -111,7 +102,7 @@ def read_simcol_intrinsics(path: Path) -> tuple[tuple[float, float, float, float
     """(fx, fy, cx, cy) from cam.txt, read as K row by row, and the 9 raw values."""
     values: list[float] = []
     value_lines: list[int] = []
-    for line_no, raw in enumerate(_read_lines(path), start=1):
+    for line_no, raw in enumerate(read_lines(path), start=1):
         for field in raw.replace(",", " ").split():
             try:
                 number = float(field)
@@ -137,29 +128,9 @@ def read_simcol_intrinsics(path: Path) -> tuple[tuple[float, float, float, float
     return (fx, fy, cx, cy), values
 
 
-def _list_numbered(folder: Path, pattern: re.Pattern[str], what: str) -> list[Path]:
-    """Files matching `pattern` sorted by their number, which must run 0, 1, ... without gaps or repeats."""
-    numbered = sorted((int(m.group(1)), p) for p in folder.iterdir() if (m := pattern.match(p.name)))
-    if not numbered:
-        raise DatasetError(folder, f"no {what} files matching {pattern.pattern}")
-    indices = [i for i, _ in numbered]
-    if indices != list(range(len(indices))):
-        missing = sorted(set(range(indices[-1] + 1)) - set(indices))
-        repeated = sorted({i for i in indices if indices.count(i) > 1})
-        raise DatasetError(
-            folder,
-            f"{what} numbers must run from 0 without gaps or repeats; missing {missing[:10]}, repeated {repeated[:10]}",
-        )
-    return [p for _, p in numbered]
-
-
 def decode_simcol_depth(path: Path) -> np.ndarray:
     """A SimCol3D 16-bit depth PNG as (H, W) float32 metres, 0 outside the documented range."""
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise DatasetError(path, "cannot read depth image (missing or not a decodable image)")
-    if image.dtype != np.uint16 or image.ndim != 2:
-        raise DatasetError(path, f"depth must be a single-channel 16-bit PNG, got {image.dtype} {image.shape}")
+    image = read_uint16_image(path, "PNG")
     metres = image.astype(np.float32) / np.float32(DEPTH_UNITS_PER_METRE)
     return np.where(image <= DEPTH_MAX_VALUE, metres, np.float32(0.0))
 
@@ -191,8 +162,8 @@ def load_simcol3d(
             else ""
         )
         raise DatasetError(frames_dir, f"sequence folder not found; this scene folder has sequences {available}{hint}")
-    frames = _list_numbered(frames_dir, FRAME_PATTERN, "FrameBuffer")
-    depth_paths = _list_numbered(frames_dir, DEPTH_PATTERN, "Depth")
+    frames = list_numbered(frames_dir, FRAME_PATTERN, "FrameBuffer")
+    depth_paths = list_numbered(frames_dir, DEPTH_PATTERN, "Depth")
     if len(depth_paths) != len(frames):
         raise DatasetError(frames_dir, f"{len(depth_paths)} depth maps for {len(frames)} frames")
     poses_path = root / positions_file(sequence)

@@ -66,7 +66,9 @@ def read_tum_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         # Real recordings repeat a stamp now and then (TUM fr2/desk does): two poses for one instant cannot
         # both be right, so the first is kept, as TUM's associate.py and evo's dictionary lookup would.
         dropped = [line_numbers[i] for i in np.nonzero(~keep)[0]]
-        warnings.warn(f"{path}: dropped {len(dropped)} pose(s) with a repeated timestamp (lines {dropped[:5]})")
+        warnings.warn(
+            f"{path}: dropped {len(dropped)} pose(s) with a repeated timestamp (lines {dropped[:5]})", stacklevel=2
+        )
     quaternions = data[keep, 4:8] / norms[keep, None]
     return timestamps[keep], poses_from_translations_quaternions(data[keep, 1:4], quaternions)
 
@@ -76,9 +78,7 @@ def format_tum_trajectory(timestamps: np.ndarray, poses_wc: np.ndarray) -> str:
     translations, quaternions = translations_quaternions_from_poses(poses_wc)
     lines = ["# timestamp tx ty tz qx qy qz qw (camera-to-world, metres, seconds)"]
     for t, p, q in zip(timestamps, translations, quaternions):
-        lines.append(
-            f"{t:.9f} {p[0]:.9f} {p[1]:.9f} {p[2]:.9f} {q[0]:.9f} {q[1]:.9f} {q[2]:.9f} {q[3]:.9f}"
-        )
+        lines.append(f"{t:.9f} {p[0]:.9f} {p[1]:.9f} {p[2]:.9f} {q[0]:.9f} {q[1]:.9f} {q[2]:.9f} {q[3]:.9f}")
     return "\n".join(lines) + "\n"
 
 
