@@ -4,6 +4,7 @@
     python -m bench.sweep_report --profile cpu --jobs 2            # make sweep-beta JOBS=2: two jobs at a time
     python -m bench.sweep_report --betas 30,100,300,auto model.lstm_hidden=500     # trailing args: endovo-train
     python -m bench.sweep_report --report-only --sweep-id <id>     # rebuild results/sweep-beta/ from MLflow
+    python -m bench.sweep_report --evaluate-only --sweep-id <id>   # (re-)evaluate its trained models, then report
 
 Steps: the data is generated first (so parallel jobs never build it at the same time), then
 `endovo-train -m experiment=<experiment> profile=<profile> loss.beta=<grid>` runs as a subprocess with
@@ -44,13 +45,14 @@ import pandas as pd
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from mlflow.entities import Run
 from mlflow.tracking import MlflowClient
-from omegaconf import open_dict
+from omegaconf import OmegaConf, open_dict
 
 from bench import schema
 from bench.config import ConfigError, compose_config
 from bench.environment import describe_machine
 from bench.mlflow_server import ARTIFACTS_NAME, STORE_NAME, mlflow_server
 from bench.paths import PROJECT_ROOT, resolve_path
+from bench.report.uncertainty import reference_length
 from bench.sweep import child_runs, new_sweep_id, single_file_store
 from bench.tracking import SWEEP_ID_ENV, ensure_experiment, tracking_uri
 from endovo.atomic import write_folder_atomically
@@ -184,20 +186,40 @@ def child_beta(run: Run) -> str:
     return str(run.data.params.get(schema.PARAM_LOSS_BETA, "unknown"))
 
 
-def evaluate_child(child: Run, uri: str, profile: str, study: str, work_dir: Path, overrides: list[str]) -> str:
-    """Score one child's best checkpoint on the test organs (bench/evaluate.py); the evaluation run's id."""
+def recipe_options(cfg: Any, experiment: str) -> dict[str, Any]:
+    """The evaluation options of the standard method trained in `experiment` (conf/evaluate.yaml, e.g.
+    realEndoVO's time_symmetric and lstm_reset), so that every beta is scored as make evaluate scores the recipe
+    and the sweep's `auto` matches the recipe's own numbers."""
+    for spec in cfg.methods.values():
+        options = OmegaConf.to_container(spec, resolve=True)
+        if (
+            options.get("kind") == "learned"
+            and options.get("experiment") == experiment
+            and options.get("runtime", "torch") == "torch"
+        ):
+            return {k: v for k, v in options.items() if k not in ("experiment", "checkpoint", "training_run")}
+    raise ConfigError(
+        f"config key methods (conf/evaluate.yaml): no learned method of experiment {experiment!r} under the torch "
+        "runtime to take the sweep's evaluation options from"
+    )
+
+
+def evaluate_child(
+    child: Run, uri: str, profile: str, study: str, work_dir: Path, overrides: list[str], experiment: str
+) -> str:
+    """Score one child's best checkpoint on the test organs (bench/evaluate.py, with the recipe's evaluation
+    options of `experiment`); the evaluation run's id. A FINISHED evaluation with the same inputs is reused."""
     from bench.evaluate import run as evaluate
 
     beta = child_beta(child)
     name = f"{child.data.tags.get(schema.TAG_METHOD, 'model')}-beta={beta}"
-    target = work_dir / child.info.run_id
-    target.mkdir(parents=True, exist_ok=True)
-    checkpoint = mlflow.artifacts.download_artifacts(
-        run_id=child.info.run_id, artifact_path=schema.BEST_CHECKPOINT, dst_path=str(target), tracking_uri=uri
+    cfg = compose_config(
+        "evaluate",
+        [f"profile={profile}", f"study={study}", f"tracking.uri={uri}", f"work_dir={work_dir}", *overrides],
     )
-    cfg = compose_config("evaluate", [f"profile={profile}", f"study={study}", f"tracking.uri={uri}", *overrides])
+    options = recipe_options(cfg, experiment)
     with open_dict(cfg):
-        cfg.methods = {name: {"kind": "learned", "checkpoint": str(checkpoint), "lstm_reset": "window"}}
+        cfg.methods = {name: {**options, "training_run": child.info.run_id}}
         cfg.run_methods = [name]
     run_id = str(evaluate(cfg)["methods"][name]["run_id"])
     tags = {
@@ -213,7 +235,7 @@ def evaluate_child(child: Run, uri: str, profile: str, study: str, work_dir: Pat
 
 
 def evaluate_children(
-    parent: Run, uri: str, profile: str, study: str, work_dir: Path, overrides: list[str]
+    parent: Run, uri: str, profile: str, study: str, work_dir: Path, overrides: list[str], experiment: str
 ) -> dict[str, str]:
     """Evaluate every FINISHED child; {child run id: error} of those whose evaluation failed."""
     failures: dict[str, str] = {}
@@ -221,7 +243,7 @@ def evaluate_children(
         if child.info.status != "FINISHED":
             continue
         try:
-            evaluate_child(child, uri, profile, study, work_dir, overrides)
+            evaluate_child(child, uri, profile, study, work_dir, overrides, experiment)
         except Exception as exc:  # one model that cannot be scored must not cost the others their report
             failures[child.info.run_id] = f"{type(exc).__name__}: {exc}"
             print(f"sweep-beta: evaluation of beta={child_beta(child)} failed: {exc}", file=sys.stderr)
@@ -266,15 +288,23 @@ def curve(client: MlflowClient, run: Run | None, key: str) -> dict[float, float]
     }
 
 
-def pick_length(curves: list[tuple[dict[float, float], dict[float, float]]], wanted: float | None) -> float:
-    """`wanted`, else the longest path length at which every evaluated beta has both RMSEs (else any has)."""
+def pick_length(
+    curves: list[tuple[dict[float, float], dict[float, float]]], wanted: float | None, reference_mm: float
+) -> float:
+    """`wanted`, else the length nearest `reference_mm` (the standard report's reference) among those at which
+    every evaluated beta has both RMSEs (else among those any has)."""
     if wanted is not None:
         return float(wanted)
     present = [set(t) & set(r) for t, r in curves if t or r]
     if not present:
         return math.nan
-    common = set.intersection(*present)
-    return max(common) if common else max(set.union(*present), default=math.nan)
+    common = set.intersection(*present) or set.union(*present)
+    return float(reference_length(sorted(common), reference_mm))
+
+
+def report_reference_mm() -> float:
+    """conf/report.yaml's reference_length_mm: the sweep's table uses the standard report's RPE length."""
+    return float(OmegaConf.select(compose_config("report", []), "reference_length_mm"))
 
 
 def sweep_table(uri: str, parent_run_id: str, study: str, length_mm: float | None) -> pd.DataFrame:
@@ -286,7 +316,7 @@ def sweep_table(uri: str, parent_run_id: str, study: str, length_mm: float | Non
     for child in children:
         run = evaluations.get(child.info.run_id)
         curves.append((curve(client, run, schema.EVAL_RPE_T_RMSE_MM), curve(client, run, schema.EVAL_RPE_R_RMSE_DEG)))
-    length = pick_length(curves, length_mm)
+    length = pick_length(curves, length_mm, report_reference_mm())
     rows = []
     for child, (rpe_t, rpe_r) in zip(children, curves):
         run = evaluations.get(child.info.run_id)
@@ -404,6 +434,21 @@ TABLE_COLUMNS = {
 }
 
 
+def evaluation_options(frame: pd.DataFrame, uri: str) -> str:
+    """How the models were run, from their evaluation runs' tags (the same for every beta by construction)."""
+    ids = [i for i in frame.get("evaluation_run_id", pd.Series(dtype=str)).dropna() if isinstance(i, str) and i]
+    if not ids:
+        return "no evaluation run"
+    tags = MlflowClient(uri).get_run(ids[0]).data.tags
+    symmetric = tags.get(schema.TAG_TIME_SYMMETRIC, "false") == "true"
+    reset = tags.get(schema.TAG_LSTM_RESET_EVERY)
+    return (
+        f"{'time-symmetric' if symmetric else 'one pass per pair'}"
+        + (f", LSTM state reset every {reset} pairs" if reset else "")
+        + ", as make evaluate runs the recipe"
+    )
+
+
 def markdown(frame: pd.DataFrame, parent: Run, study: str, uri: str) -> str:
     tags = parent.data.tags
     sweep_id = tags.get(schema.TAG_SWEEP_ID, "")
@@ -414,7 +459,8 @@ def markdown(frame: pd.DataFrame, parent: Run, study: str, uri: str) -> str:
         (
             f"Parent run `{parent.info.run_id}` ({parent.info.status}) in MLflow at `{uri}`; training overrides "
             f"`{tags.get(schema.TAG_OVERRIDES, '')}`; profile `{tags.get(schema.TAG_PROFILE, '')}`; evaluation study "
-            f"`{study}` (learned methods: no scale alignment). RPE at {length:g} mm of path; ATE over whole sequences. "
+            f"`{study}` (learned methods: no scale alignment; {evaluation_options(frame, uri)}). RPE at {length:g} mm "
+            "of path (the evaluated length nearest conf/report.yaml's reference); ATE over whole sequences. "
             "val/best_loss is "
             "val_t + β·val_q, so it does not compare across betas. Rebuild: "
             f"`python -m bench.sweep_report --report-only --sweep-id {sweep_id} --tracking-uri {uri}`."
@@ -483,6 +529,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--eval", action="append", default=[], metavar="OVERRIDE", help="extra endovo-evaluate override"
     )
     parser.add_argument("--report-only", action="store_true", help="rebuild the report of --sweep-id from MLflow")
+    parser.add_argument(
+        "--evaluate-only",
+        action="store_true",
+        help="evaluate the trained children of --sweep-id (finished evaluations reused) and rebuild its report",
+    )
     parser.add_argument("overrides", nargs="*", help="extra endovo-train overrides")
     return parser.parse_intermixed_args(argv)
 
@@ -499,19 +550,27 @@ def main(argv: list[str] | None = None) -> int:
             print(f"sweep-beta: report in {out_dir}")
             return 0
         study = study_name(args.profile)
-        sweep_id = args.sweep_id or new_sweep_id(f"beta-{args.experiment}")
-        for experiment in (args.experiment, study):  # created here, so that a SQLite store keeps file artifacts
-            ensure_experiment(experiment, uri)
-        generate_data(args.experiment, args.profile, args.overrides)
-        with job_tracking(uri, args.jobs) as jobs_uri:  # a server only while parallel jobs write
-            status = run_sweep(args.experiment, args.profile, args.betas, jobs_uri, args.jobs, sweep_id, args.overrides)
-        try:
+        if args.evaluate_only:
+            if not args.sweep_id:
+                raise SweepReportError("--evaluate-only needs --sweep-id")
+            sweep_id, status = args.sweep_id, 0
             parent = find_parent(uri, sweep_id)
-        except SweepReportError:
-            raise SweepReportError(f"endovo-train -m exited with {status} before its sweep started") from None
+        else:
+            sweep_id = args.sweep_id or new_sweep_id(f"beta-{args.experiment}")
+            for experiment in (args.experiment, study):  # created here, so that a SQLite store keeps file artifacts
+                ensure_experiment(experiment, uri)
+            generate_data(args.experiment, args.profile, args.overrides)
+            with job_tracking(uri, args.jobs) as jobs_uri:  # a server only while parallel jobs write
+                status = run_sweep(
+                    args.experiment, args.profile, args.betas, jobs_uri, args.jobs, sweep_id, args.overrides
+                )
+            try:
+                parent = find_parent(uri, sweep_id)
+            except SweepReportError:
+                raise SweepReportError(f"endovo-train -m exited with {status} before its sweep started") from None
         MlflowClient(uri).set_tag(parent.info.run_id, STUDY_TAG, study)
         failures = evaluate_children(
-            parent, uri, args.profile, study, work_dir, data_overrides(args.overrides) + args.eval
+            parent, uri, args.profile, study, work_dir, data_overrides(args.overrides) + args.eval, args.experiment
         )
         frame = build_report(uri, parent.info.run_id, out_dir, study, args.length_mm)
     except (SweepReportError, ConfigError) as exc:

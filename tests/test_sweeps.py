@@ -130,6 +130,10 @@ def test_the_beta_report_lists_every_beta_with_its_rmse(beta_sweep, server: Mlfl
     assert sorted(r.data.tags["beta"] for r in evaluations) == ["10", "auto"]
     assert set(table["evaluation_run_id"]) == {r.info.run_id for r in evaluations}
     assert table["ate_rmse_mm"].nunique() == 2  # each beta scored with its own model
+    # scored as make evaluate scores the recipe (conf/evaluate.yaml's realEndoVO options), so auto is comparable
+    assert {r.data.tags["time_symmetric"] for r in evaluations} == {"true"}
+    assert {r.data.tags["lstm_reset_every"] for r in evaluations} != {""}
+    assert "time-symmetric, LSTM state reset every" in report
 
 
 def test_the_beta_report_is_rebuilt_from_mlflow_alone(beta_sweep, server: MlflowServer, tmp_path: Path) -> None:
@@ -140,6 +144,25 @@ def test_the_beta_report_is_rebuilt_from_mlflow_alone(beta_sweep, server: Mlflow
         == 0
     )
     pd.testing.assert_frame_equal(pd.read_csv(again / "rmse_vs_beta.csv"), pd.read_csv(out / "rmse_vs_beta.csv"))
+
+
+def test_evaluate_only_scores_an_existing_sweep_again_without_training(
+    beta_sweep, data_root: Path, server: MlflowServer, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """--evaluate-only: the sweep's trained children are evaluated (FINISHED evaluations reused), no job runs."""
+    _, out = beta_sweep
+    client = MlflowClient(server.url)
+    before = len(runs(client, "tags.run_type = 'training'"))
+    again = tmp_path / "again"
+    args = ["--profile", "smoke", "--evaluate-only", "--sweep-id", SWEEP_ID, "--tracking-uri", server.url]
+    status = sweep_report.main(
+        [*args, "--out", str(again), "--work-dir", str(tmp_path / "work"), f"data_root={data_root}", "progress=false"]
+    )
+    assert status == 0
+    assert capsys.readouterr().out.count("already evaluated") == 2
+    assert len(runs(client, "tags.run_type = 'training'")) == before
+    pd.testing.assert_frame_equal(pd.read_csv(again / "rmse_vs_beta.csv"), pd.read_csv(out / "rmse_vs_beta.csv"))
+    assert sweep_report.main(["--evaluate-only", "--tracking-uri", server.url, "--out", str(again)]) == 2
 
 
 def test_a_failing_job_keeps_the_others_and_fails_the_parent(
