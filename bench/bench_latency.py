@@ -178,8 +178,36 @@ class SlamTiming:
     mean_ms: float = float("nan")
     p90_ms: float = float("nan")
     tracked_fraction: float = float("nan")
+    tracked_median_ms: float = float("nan")  # over the frames it tracked (a pose in some map)
     resolution: str = ""
     error: str | None = None
+
+    @property
+    def comparator_ms(self) -> float:
+        """What EndoVO is compared with: the median over tracked frames. A lost frame is cheap (ORB-SLAM3 only
+        fails to match it), so the all-frames median falls with the tracked fraction, which varies between runs
+        of the same sequence. The all-frames median stands in when nothing was tracked."""
+        return self.tracked_median_ms if np.isfinite(self.tracked_median_ms) else self.median_ms
+
+
+def slam_timing(sequence: str, per_frame: dict[str, Any], tracked_fraction: float, resolution: str, error: str | None):
+    """SlamTiming from the worker's per-frame record (`time_s`, and `segment`: -1 where no pose was given)."""
+    times = np.asarray(per_frame["time_s"], dtype=float) * 1e3
+    segments = np.asarray(per_frame.get("segment", [-1] * len(times)), dtype=int)
+    if segments.shape != times.shape:
+        raise ValueError(f"ORB-SLAM3 per-frame record: {len(segments)} segments for {len(times)} times")
+    tracked = times[segments >= 0]
+    return SlamTiming(
+        sequence,
+        frames=len(times),
+        median_ms=float(np.median(times)),
+        mean_ms=float(times.mean()),
+        p90_ms=float(np.percentile(times, 90)),
+        tracked_fraction=tracked_fraction,
+        tracked_median_ms=float(np.median(tracked)) if len(tracked) else float("nan"),
+        resolution=resolution,
+        error=error,
+    )
 
 
 def orbslam3_timing(
@@ -198,29 +226,26 @@ def orbslam3_timing(
     per_frame = result.stats.get("per_frame") or {}
     if not per_frame.get("time_s"):
         return SlamTiming(sequence.name, error=str(result.error))
-    times = np.asarray(per_frame["time_s"], dtype=float) * 1e3
     h, w = np.asarray(read_sequence(sequence).rgb[0]).shape[:2]
-    return SlamTiming(
+    return slam_timing(
         sequence.name,
-        frames=len(times),
-        median_ms=float(np.median(times)),
-        mean_ms=float(times.mean()),
-        p90_ms=float(np.percentile(times, 90)),
-        tracked_fraction=float(result.stats.get("tracked_fraction", float("nan"))),
-        resolution=f"{w}x{h}",
-        error=None if result.ok else str(result.error),
+        per_frame,
+        float(result.stats.get("tracked_fraction", float("nan"))),
+        f"{w}x{h}",
+        None if result.ok else str(result.error),
     )
 
 
-def speedups(table: pd.DataFrame, slam_median_ms: float) -> pd.DataFrame:
-    """Per row: the median of the PyTorch reference (same resolution and width) and of ORB-SLAM3 over its own."""
+def speedups(table: pd.DataFrame, slam_ms: float) -> pd.DataFrame:
+    """Per row: the median of the PyTorch reference (same resolution and width), and ORB-SLAM3's `slam_ms`
+    (SlamTiming.comparator_ms) over the row's median."""
     reference = table[table["mode"] == REFERENCE_MODE].set_index(["resolution", "lstm_hidden"])["median_ms"]
     keys = list(zip(table["resolution"], table["lstm_hidden"]))
     ref = np.array([reference.get(key, np.nan) for key in keys], dtype=float)
     return table.assign(
         speedup_vs_torch_fp32=ref / table["median_ms"].to_numpy(),
-        orbslam3_median_ms=slam_median_ms,
-        speedup_vs_orbslam3=slam_median_ms / table["median_ms"].to_numpy(),
+        orbslam3_ms=slam_ms,
+        speedup_vs_orbslam3=slam_ms / table["median_ms"].to_numpy(),
     )
 
 
@@ -361,13 +386,14 @@ def main(argv: list[str] | None = None) -> None:
             }
         )
         print(json.dumps(rows[-1]))
-    table = speedups(pd.DataFrame(rows), slam.median_ms if slam is not None else float("nan"))
+    table = speedups(pd.DataFrame(rows), slam.comparator_ms if slam is not None else float("nan"))
     if slam is not None:
         slam_row = {
             "resolution": slam.resolution,
             "mode": "orbslam3",
             "runtime": "orbslam3",
             "median_ms": slam.median_ms,
+            "tracked_median_ms": slam.tracked_median_ms,
             "p90_ms": slam.p90_ms,
             "mean_ms": slam.mean_ms,
             "frames": slam.frames,
@@ -432,7 +458,8 @@ def render_markdown(
             f"Frames: the first {POOL} of test sequence `{slam.sequence}`, cycled (EndoVO: RGB-D at each size). "
             + (
                 f"ORB-SLAM3 on the same sequence ({slam.frames} frames at {slam.resolution}, "
-                f"{slam.tracked_fraction:.0%} tracked): {slam.median_ms:.2f} ms median per frame, "
+                f"{slam.tracked_fraction:.0%} tracked): {slam.tracked_median_ms:.2f} ms median over the frames it "
+                f"tracked; over all frames {slam.median_ms:.2f} ms median, "
                 f"{slam.mean_ms:.2f} ms mean, {slam.p90_ms:.2f} ms p90."
                 if np.isfinite(slam.median_ms)
                 else f"ORB-SLAM3 gave no timing: {slam.error}"
@@ -470,7 +497,9 @@ def render_markdown(
         "pair and the swapped pair), the reference of `x PyTorch fp32`. `onnx-fp32` / `onnx-int8` are that step",
         "exported by endovo-export (`endovo-step.onnx`, `endovo-step-int8.onnx`) under ONNX Runtime, fed uint8",
         "RGB-D frames; `onnx-int8+preprocess` also resizes each camera frame and computes its Tsai-Shah depth, as",
-        "a controller must. `x ORB-SLAM3` is ORB-SLAM3's median time per frame over the setting's median.",
+        "a controller must. `x ORB-SLAM3` is ORB-SLAM3's median time over the frames it tracked, over the",
+        "setting's median: a lost frame costs ORB-SLAM3 little (it only fails to match it), so its all-frames",
+        "median falls with its tracked fraction, which varies from run to run (ORB-SLAM3 is not deterministic).",
         "",
         "Machine: " + ", ".join(f"{k}: {v}" for k, v in machine.items()) + f", torch: {torch.__version__}, "
         f"onnxruntime: {_onnxruntime_version()}",
@@ -491,12 +520,13 @@ def plot(table: pd.DataFrame, path: Path, slam: SlamTiming | None) -> None:
     for ax in grid.axes.flat:
         ax.axhline(PAPER_MS, color="black", linestyle="--", linewidth=1)
         ax.axhline(TARGET_MS, color="tab:green", linestyle=":", linewidth=1)
-        if slam is not None and np.isfinite(slam.median_ms):
-            ax.axhline(slam.median_ms, color="tab:red", linestyle="-.", linewidth=1)
+        if slam is not None and np.isfinite(slam.comparator_ms):
+            ax.axhline(slam.comparator_ms, color="tab:red", linestyle="-.", linewidth=1)
     grid.set_axis_labels("input resolution", "median ms per frame")
     grid.figure.suptitle(
         f"Deep EndoVO streaming latency, CPU, {int(table['threads'].iloc[0])} threads "
-        f"(dashed: paper {PAPER_MS} ms on a GPU; dotted: {TARGET_MS:g} ms target; dash-dot: ORB-SLAM3)",
+        f"(dashed: paper {PAPER_MS} ms on a GPU; dotted: {TARGET_MS:g} ms target; "
+        "dash-dot: ORB-SLAM3 on tracked frames)",
         y=1.04,
         fontsize=9,
     )

@@ -1,0 +1,50 @@
+"""bench/bench_latency.py's pure parts: ORB-SLAM3's per-frame record turned into the time EndoVO is compared
+with (the median over the frames it tracked), and the speed-up columns."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from bench.bench_latency import REFERENCE_MODE, slam_timing, speedups
+
+
+def test_the_comparator_is_the_median_over_tracked_frames_not_the_cheap_lost_ones() -> None:
+    # three tracked frames at 20-22 ms, five lost ones at 2 ms: the all-frames median is a lost frame's time
+    record = {
+        "time_s": [0.020, 0.002, 0.021, 0.002, 0.002, 0.022, 0.002, 0.002],
+        "segment": [0, -1, 0, -1, -1, 1, -1, -1],
+    }
+    timing = slam_timing("seq", record, 3 / 8, "64x64", None)
+    assert timing.frames == 8
+    assert timing.median_ms == pytest.approx(2.0)
+    assert timing.tracked_median_ms == pytest.approx(21.0)
+    assert timing.comparator_ms == pytest.approx(21.0)
+
+
+def test_nothing_tracked_falls_back_to_the_all_frames_median() -> None:
+    timing = slam_timing("seq", {"time_s": [0.004, 0.006, 0.005], "segment": [-1, -1, -1]}, 0.0, "64x64", None)
+    assert math.isnan(timing.tracked_median_ms)
+    assert timing.comparator_ms == pytest.approx(5.0)
+
+
+def test_a_record_whose_lists_disagree_is_refused() -> None:
+    with pytest.raises(ValueError, match="2 segments for 3 times"):
+        slam_timing("seq", {"time_s": [0.004, 0.006, 0.005], "segment": [0, 0]}, 1.0, "64x64", None)
+
+
+def test_speedups_divide_the_references_by_each_rows_median() -> None:
+    table = pd.DataFrame(
+        {
+            "mode": [REFERENCE_MODE, "onnx-int8"],
+            "resolution": ["64x64", "64x64"],
+            "lstm_hidden": [256, 256],
+            "median_ms": [8.0, 2.0],
+        }
+    )
+    out = speedups(table, 10.0)
+    np.testing.assert_allclose(out["speedup_vs_torch_fp32"], [1.0, 4.0])
+    np.testing.assert_allclose(out["speedup_vs_orbslam3"], [1.25, 5.0])
