@@ -184,10 +184,9 @@ class SlamTiming:
 
     @property
     def comparator_ms(self) -> float:
-        """What EndoVO is compared with: the median over tracked frames. A lost frame is cheap (ORB-SLAM3 only
-        fails to match it), so the all-frames median falls with the tracked fraction, which varies between runs
-        of the same sequence. The all-frames median stands in when nothing was tracked."""
-        return self.tracked_median_ms if np.isfinite(self.tracked_median_ms) else self.median_ms
+        """What EndoVO is compared with: the median over every frame it was given (what a controller waits for
+        per frame, tracked or not); the median over tracked frames is reported beside it."""
+        return self.median_ms
 
 
 def slam_timing(sequence: str, per_frame: dict[str, Any], tracked_fraction: float, resolution: str, error: str | None):
@@ -458,9 +457,9 @@ def render_markdown(
             f"Frames: the first {POOL} of test sequence `{slam.sequence}`, cycled (EndoVO: RGB-D at each size). "
             + (
                 f"ORB-SLAM3 on the same sequence ({slam.frames} frames at {slam.resolution}, "
-                f"{slam.tracked_fraction:.0%} tracked): {slam.tracked_median_ms:.2f} ms median over the frames it "
-                f"tracked; over all frames {slam.median_ms:.2f} ms median, "
-                f"{slam.mean_ms:.2f} ms mean, {slam.p90_ms:.2f} ms p90."
+                f"{slam.tracked_fraction:.0%} tracked): {slam.median_ms:.2f} ms median per frame, "
+                f"{slam.mean_ms:.2f} ms mean, {slam.p90_ms:.2f} ms p90; {slam.tracked_median_ms:.2f} ms median over "
+                "the frames it tracked."
                 if np.isfinite(slam.median_ms)
                 else f"ORB-SLAM3 gave no timing: {slam.error}"
             ),
@@ -497,9 +496,9 @@ def render_markdown(
         "pair and the swapped pair), the reference of `x PyTorch fp32`. `onnx-fp32` / `onnx-int8` are that step",
         "exported by endovo-export (`endovo-step.onnx`, `endovo-step-int8.onnx`) under ONNX Runtime, fed uint8",
         "RGB-D frames; `onnx-int8+preprocess` also resizes each camera frame and computes its Tsai-Shah depth, as",
-        "a controller must. `x ORB-SLAM3` is ORB-SLAM3's median time over the frames it tracked, over the",
-        "setting's median: a lost frame costs ORB-SLAM3 little (it only fails to match it), so its all-frames",
-        "median falls with its tracked fraction, which varies from run to run (ORB-SLAM3 is not deterministic).",
+        "a controller must. `x ORB-SLAM3` is ORB-SLAM3's median time per frame over the setting's median;",
+        "ORB-SLAM3 is not deterministic (its tracked fraction, and so its time, varies from run to run) and its own",
+        "threads compete for the cores, so compare runs on an idle machine only.",
         "",
         "Machine: " + ", ".join(f"{k}: {v}" for k, v in machine.items()) + f", torch: {torch.__version__}, "
         f"onnxruntime: {_onnxruntime_version()}",
@@ -526,7 +525,7 @@ def plot(table: pd.DataFrame, path: Path, slam: SlamTiming | None) -> None:
     grid.figure.suptitle(
         f"Deep EndoVO streaming latency, CPU, {int(table['threads'].iloc[0])} threads "
         f"(dashed: paper {PAPER_MS} ms on a GPU; dotted: {TARGET_MS:g} ms target; "
-        "dash-dot: ORB-SLAM3 on tracked frames)",
+        "dash-dot: ORB-SLAM3)",
         y=1.04,
         fontsize=9,
     )

@@ -1,5 +1,5 @@
-"""bench/bench_latency.py's pure parts: ORB-SLAM3's per-frame record turned into the time EndoVO is compared
-with (the median over the frames it tracked), and the speed-up columns."""
+"""bench/bench_latency.py's pure parts: ORB-SLAM3's per-frame record turned into its medians (every frame, the
+one EndoVO is compared with, and the tracked frames alone), and the speed-up columns."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ import pytest
 from bench.bench_latency import REFERENCE_MODE, slam_timing, speedups
 
 
-def test_the_comparator_is_the_median_over_tracked_frames_not_the_cheap_lost_ones() -> None:
-    # three tracked frames at 20-22 ms, five lost ones at 2 ms: the all-frames median is a lost frame's time
+def test_the_medians_over_every_frame_and_over_tracked_frames() -> None:
+    # three tracked frames at 20-22 ms, five lost ones at 2 ms
     record = {
         "time_s": [0.020, 0.002, 0.021, 0.002, 0.002, 0.022, 0.002, 0.002],
         "segment": [0, -1, 0, -1, -1, 1, -1, -1],
@@ -22,10 +22,10 @@ def test_the_comparator_is_the_median_over_tracked_frames_not_the_cheap_lost_one
     assert timing.frames == 8
     assert timing.median_ms == pytest.approx(2.0)
     assert timing.tracked_median_ms == pytest.approx(21.0)
-    assert timing.comparator_ms == pytest.approx(21.0)
+    assert timing.comparator_ms == pytest.approx(2.0)  # what a controller waits for per frame, tracked or not
 
 
-def test_nothing_tracked_falls_back_to_the_all_frames_median() -> None:
+def test_nothing_tracked_has_no_tracked_median() -> None:
     timing = slam_timing("seq", {"time_s": [0.004, 0.006, 0.005], "segment": [-1, -1, -1]}, 0.0, "64x64", None)
     assert math.isnan(timing.tracked_median_ms)
     assert timing.comparator_ms == pytest.approx(5.0)
