@@ -12,6 +12,7 @@ from __future__ import annotations
 import importlib.metadata
 import os
 import signal
+import time
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
@@ -141,15 +142,35 @@ def tracked_run(
     try:
         yield run
     except KeyboardInterrupt:
-        mlflow.end_run(status="KILLED")
+        end_run_surely(uri, run.info.run_id, "KILLED")
         raise
     except BaseException:
-        mlflow.end_run(status="FAILED")
+        end_run_surely(uri, run.info.run_id, "FAILED")
         raise
     else:
         mlflow.end_run(status="FINISHED")
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+def end_run_surely(uri: str, run_id: str, status: str, attempts: int = 3) -> None:
+    """End the active run with `status` even when the store write fails: an interruption can land inside one of
+    this process's own writes and leave the store briefly unusable (a SQLite lock, a rolled-back session), and a
+    run left RUNNING looks alive to every reader. mlflow.end_run drops the run from the active stack before it
+    writes, so the retries go through a fresh client; the last failure is raised with the interruption."""
+    try:
+        mlflow.end_run(status=status)
+        return
+    except Exception:  # any store error: retried below through a fresh client, then raised
+        pass
+    for attempt in range(attempts):
+        try:
+            MlflowClient(uri).set_terminated(run_id, status)
+            return
+        except Exception:
+            if attempt == attempts - 1:
+                raise
+            time.sleep(0.5 * (attempt + 1))
 
 
 def finished_training_run(uri: str, run_id: str, key: str):  # -> mlflow.entities.Run
