@@ -116,7 +116,8 @@ LONG_RUN = ("profile.train.epochs=2000", "profile.train.patience=2000", "profile
 
 
 def start_and_interrupt(data_root: Path, tmp_path: Path, signum: int) -> tuple[MlflowClient, str, int]:
-    """Start a long training, send `signum` once its first epoch is logged; (client, run id, epochs logged)."""
+    """Start a long training, send `signum` once its first epoch is logged; (client, run id, epochs logged).
+    The process's stderr is kept in tmp_path/stderr.txt, for the message of a failing assertion."""
     args = overrides(data_root, tmp_path, *LONG_RUN)
     process = subprocess.Popen([str(TRAIN), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     last = tmp_path / "ckpt" / "last.pt"
@@ -138,7 +139,8 @@ def start_and_interrupt(data_root: Path, tmp_path: Path, signum: int) -> tuple[M
         process.kill()
         pytest.fail(process.communicate()[1][-2000:])
     process.send_signal(signum)
-    process.communicate(timeout=60)
+    _, stderr = process.communicate(timeout=60)
+    (tmp_path / "stderr.txt").write_text(stderr)
     assert process.returncode != 0
     client, found = latest_run(tmp_path, "real_endovo")
     done = len(client.get_metric_history(found.info.run_id, "train/loss"))
@@ -153,7 +155,7 @@ def resume_to(data_root: Path, tmp_path: Path, epochs: int, resume: bool = True)
 
 def test_an_interrupted_run_ends_killed_and_resumes(data_root: Path, tmp_path: Path) -> None:
     client, run_id, done = start_and_interrupt(data_root, tmp_path, signal.SIGTERM)
-    assert client.get_run(run_id).info.status == "KILLED"
+    assert client.get_run(run_id).info.status == "KILLED", (tmp_path / "stderr.txt").read_text()[-3000:]
     summary = resume_to(data_root, tmp_path, done + 1)  # resume finishes the same run from the last checkpoint
     assert summary["run_id"] == run_id
     # the signal may land between an epoch's checkpoint and its metrics: that epoch is reported on resume
