@@ -182,12 +182,6 @@ class SlamTiming:
     resolution: str = ""
     error: str | None = None
 
-    @property
-    def comparator_ms(self) -> float:
-        """What EndoVO is compared with: the median over every frame it was given (what a controller waits for
-        per frame, tracked or not); the median over tracked frames is reported beside it."""
-        return self.median_ms
-
 
 def slam_timing(sequence: str, per_frame: dict[str, Any], tracked_fraction: float, resolution: str, error: str | None):
     """SlamTiming from the worker's per-frame record (`time_s`, and `segment`: -1 where no pose was given)."""
@@ -236,8 +230,8 @@ def orbslam3_timing(
 
 
 def speedups(table: pd.DataFrame, slam_ms: float) -> pd.DataFrame:
-    """Per row: the median of the PyTorch reference (same resolution and width), and ORB-SLAM3's `slam_ms`
-    (SlamTiming.comparator_ms) over the row's median."""
+    """Per row: the median of the PyTorch reference (same resolution and width), and ORB-SLAM3's `slam_ms` (its
+    median over every frame: what a controller waits for per frame, tracked or not), over the row's median."""
     reference = table[table["mode"] == REFERENCE_MODE].set_index(["resolution", "lstm_hidden"])["median_ms"]
     keys = list(zip(table["resolution"], table["lstm_hidden"]))
     ref = np.array([reference.get(key, np.nan) for key in keys], dtype=float)
@@ -385,7 +379,7 @@ def main(argv: list[str] | None = None) -> None:
             }
         )
         print(json.dumps(rows[-1]))
-    table = speedups(pd.DataFrame(rows), slam.comparator_ms if slam is not None else float("nan"))
+    table = speedups(pd.DataFrame(rows), slam.median_ms if slam is not None else float("nan"))
     if slam is not None:
         slam_row = {
             "resolution": slam.resolution,
@@ -519,8 +513,8 @@ def plot(table: pd.DataFrame, path: Path, slam: SlamTiming | None) -> None:
     for ax in grid.axes.flat:
         ax.axhline(PAPER_MS, color="black", linestyle="--", linewidth=1)
         ax.axhline(TARGET_MS, color="tab:green", linestyle=":", linewidth=1)
-        if slam is not None and np.isfinite(slam.comparator_ms):
-            ax.axhline(slam.comparator_ms, color="tab:red", linestyle="-.", linewidth=1)
+        if slam is not None and np.isfinite(slam.median_ms):
+            ax.axhline(slam.median_ms, color="tab:red", linestyle="-.", linewidth=1)
     grid.set_axis_labels("input resolution", "median ms per frame")
     grid.figure.suptitle(
         f"Deep EndoVO streaming latency, CPU, {int(table['threads'].iloc[0])} threads "

@@ -20,6 +20,27 @@ TINY_NETWORK = [
 ]
 
 
+def tiny_training_config(data_root: Path, folder: Path, seed: int = 0):
+    """endovo-train's config for one epoch of the tiny realEndoVO at the smoke profile, tracked in the SQLite
+    store folder/mlflow.db with its checkpoints under `folder`: a training run to evaluate or export, in seconds."""
+    from bench.config import compose_config
+
+    return compose_config(
+        "train",
+        [
+            "profile=smoke",
+            *TINY_NETWORK,
+            "progress=false",
+            "experiment=real_endovo",
+            "profile.train.epochs=1",
+            f"seed={seed}",
+            f"data_root={data_root}",
+            f"tracking.uri=sqlite:///{folder / 'mlflow.db'}",
+            f"checkpoint_root={folder / 'ckpt'}",
+        ],
+    )
+
+
 @pytest.fixture
 def shared_data() -> Path:
     """../shared/data relative to the project root; tests using it skip when it is absent (a user's clone)."""

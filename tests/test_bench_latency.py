@@ -22,13 +22,12 @@ def test_the_medians_over_every_frame_and_over_tracked_frames() -> None:
     assert timing.frames == 8
     assert timing.median_ms == pytest.approx(2.0)
     assert timing.tracked_median_ms == pytest.approx(21.0)
-    assert timing.comparator_ms == pytest.approx(2.0)  # what a controller waits for per frame, tracked or not
 
 
 def test_nothing_tracked_has_no_tracked_median() -> None:
     timing = slam_timing("seq", {"time_s": [0.004, 0.006, 0.005], "segment": [-1, -1, -1]}, 0.0, "64x64", None)
     assert math.isnan(timing.tracked_median_ms)
-    assert timing.comparator_ms == pytest.approx(5.0)
+    assert timing.median_ms == pytest.approx(5.0)
 
 
 def test_a_record_whose_lists_disagree_is_refused() -> None:

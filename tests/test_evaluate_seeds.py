@@ -7,7 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from conftest import TINY_NETWORK
+from conftest import tiny_training_config
 from mlflow.tracking import MlflowClient
 
 from bench.config import ConfigError, compose_config
@@ -52,20 +52,7 @@ def trained(data_root: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[
     folder = tmp_path_factory.mktemp("seeds")
     runs = {}
     for seed in (0, 1):
-        cfg = compose_config(
-            "train",
-            [
-                "profile=smoke",
-                *TINY_NETWORK,
-                "progress=false",
-                "experiment=real_endovo",
-                "profile.train.epochs=1",
-                f"seed={seed}",
-                f"data_root={data_root}",
-                f"tracking.uri={store_uri(folder)}",
-                f"checkpoint_root={folder / 'ckpt'}",
-            ],
-        )
+        cfg = tiny_training_config(data_root, folder, seed)
         runs[seed] = train(cfg)["run_id"]
     return folder, runs
 

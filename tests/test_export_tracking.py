@@ -8,7 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from conftest import TINY_NETWORK
+from conftest import tiny_training_config
 from mlflow.tracking import MlflowClient
 
 from bench.config import ConfigError, compose_config
@@ -35,20 +35,7 @@ def store_uri(folder: Path) -> str:
 @pytest.fixture(scope="module")
 def trained(data_root: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
     folder = tmp_path_factory.mktemp("export-tracking")
-    cfg = compose_config(
-        "train",
-        [
-            "profile=smoke",
-            *TINY_NETWORK,
-            "progress=false",
-            "experiment=real_endovo",
-            "profile.train.epochs=1",
-            "seed=0",
-            f"data_root={data_root}",
-            f"tracking.uri={store_uri(folder)}",
-            f"checkpoint_root={folder / 'ckpt'}",
-        ],
-    )
+    cfg = tiny_training_config(data_root, folder)
     return folder, train(cfg)["run_id"]
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import TINY_NETWORK
+from conftest import tiny_training_config
 from mlflow.tracking import MlflowClient
 
 from bench.config import ConfigError, compose_config, value
@@ -291,22 +291,7 @@ def _study(root: Path, data_root: Path) -> subprocess.CompletedProcess:
 def test_a_smoke_study_runs_end_to_end_and_a_rerun_reuses_every_run(data_root: Path, tmp_path: Path) -> None:
     from bench.train import run as train
 
-    train(
-        compose_config(
-            "train",
-            [
-                "profile=smoke",
-                *TINY_NETWORK,
-                "progress=false",
-                "experiment=real_endovo",
-                "profile.train.epochs=1",
-                "seed=0",
-                f"data_root={data_root}",
-                f"tracking.uri=sqlite:///{tmp_path / 'mlflow.db'}",
-                f"checkpoint_root={tmp_path / 'ckpt'}",
-            ],
-        )
-    )
+    train(tiny_training_config(data_root, tmp_path))
     done = _study(tmp_path, data_root)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     rows = pd.read_csv(tmp_path / "report" / "robustness.csv")
