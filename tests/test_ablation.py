@@ -76,6 +76,8 @@ def test_ablation_overrides_are_routed_to_the_stage_that_reads_the_plan() -> Non
         ["profile=smoke", "profile.ablation.run=[no_mirror]"], extra=("profile.ablation",)
     )
     assert profile == "smoke" and stages["train"] == ["profile.ablation.run=[no_mirror]"]
+    _, stages = route_overrides(["+profile.ablation.note=x"], extra=("profile.ablation",))
+    assert stages["train"] == ["+profile.ablation.note=x"]  # Hydra's `+key=value` (a key to add)
     with pytest.raises(ConfigError, match="profile.ablation.run"):
         route_overrides(["profile.ablation.run=[no_mirror]"])  # make reproduce does not know the key
 

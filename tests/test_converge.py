@@ -34,6 +34,17 @@ def test_the_plan_is_read_from_the_profile_and_checked() -> None:
         plan_of("+profile.converge.patience=3")
 
 
+def test_an_epoch_ceiling_lowers_one_experiments_maximum_and_is_checked() -> None:
+    plan = plan_of("+profile.converge.epoch_ceilings.googlenet=2")
+    assert (plan.ceiling("googlenet"), plan.ceiling("real_endovo")) == (2, 3)
+    with pytest.raises(ConfigError, match=r"epoch_ceilings\.resnet50: not one of the experiments"):
+        plan_of("+profile.converge.epoch_ceilings.resnet50=2")
+    with pytest.raises(ConfigError, match=r"epoch_ceilings\.googlenet: 4 is above max_epochs \(3\)"):
+        plan_of("+profile.converge.epoch_ceilings.googlenet=4")
+    with pytest.raises(ConfigError, match=r"epoch_ceilings\.googlenet: expected a whole number >= 1"):
+        plan_of("+profile.converge.epoch_ceilings.googlenet=0")
+
+
 def test_each_experiment_is_evaluated_as_the_report_names_it_from_its_own_training_run() -> None:
     methods = dict(compose_config("evaluate", ["profile=smoke"]).methods)
     found = learned_methods_by_experiment(methods, ["real_endovo", "resnet50"])
@@ -56,6 +67,7 @@ def converge(root: Path) -> subprocess.CompletedProcess:
         f"train.checkpoint_root={root / 'checkpoints'}",
         f"evaluate.work_dir={root / 'work'}",
         f"report.out_dir={root / 'report'}",
+        "+profile.converge.epoch_ceilings.googlenet=2",
     ]
     env = {**os.environ, "OMP_NUM_THREADS": "2"}
     return subprocess.run(args, cwd=PROJECT_ROOT, env=env, capture_output=True, text=True, timeout=900)
@@ -72,13 +84,14 @@ def test_a_smoke_converge_study_tables_every_method_and_reuses_everything_on_a_r
     for _, row in rows.iterrows():
         run = client.get_run(row["training_run"])
         epochs = [m.step for m in client.get_metric_history(row["training_run"], "val/loss")]
-        assert row["epochs_run"] == max(epochs) <= 3  # the smoke ceiling
+        ceiling = {"realEndoVO": 3, "GoogLeNet": 2}[row.name]  # the smoke ceiling; GoogLeNet's lowered to 2
+        assert row["max_epochs"] == ceiling and run.data.params["profile.train.epochs"] == str(ceiling)
+        assert row["epochs_run"] == max(epochs) <= ceiling
         assert 1 <= row["best_epoch"] <= row["epochs_run"]
         assert bool(row["stopped_early"]) == (run.data.tags["stopped_early"] == "true")
-        assert bool(row["reached_max_epochs"]) == (not row["stopped_early"] and row["epochs_run"] == 3)
+        assert bool(row["reached_max_epochs"]) == (not row["stopped_early"] and row["epochs_run"] == ceiling)
         # a converge training is never "the" recipe training make evaluate picks
         assert run.data.tags["converge_study"] == "converge-smoke"
-        assert run.data.params["profile.train.epochs"] == "3"
     # the table's errors are the report's own: the mean over sequences of metrics.csv's rows
     metrics = pd.read_csv(tmp_path / "report" / "metrics.csv")
     ate = metrics[(metrics["metric"] == "ate_rmse") & (metrics["alignment"] == "none")].groupby("method")["value"]

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import pandas as pd
@@ -43,6 +43,7 @@ COLUMNS = (
     "experiment",
     "training_run",
     "epochs_run",
+    "max_epochs",
     "best_epoch",
     "stopped_early",
     "reached_max_epochs",
@@ -58,11 +59,18 @@ COLUMNS = (
 
 @dataclass(frozen=True)
 class ConvergePlan:
-    """The seed, the epoch ceiling and the experiments of a converge study."""
+    """The seed, the epoch ceiling and the experiments of a converge study; `epoch_ceilings` lowers the ceiling
+    of named experiments (what a profile's wall-clock affords a costly network; the table marks one that
+    reaches it). With the constant learning rate a lower ceiling only cuts a training short: its first epochs
+    are the same as under the common ceiling."""
 
     seed: int
     max_epochs: int
     experiments: list[str]
+    epoch_ceilings: dict[str, int] = field(default_factory=dict)
+
+    def ceiling(self, experiment: str) -> int:
+        return self.epoch_ceilings.get(experiment, self.max_epochs)
 
 
 def _whole(raw: Any, key: str, minimum: int) -> int:
@@ -76,15 +84,33 @@ def converge_plan(cfg: DictConfig) -> ConvergePlan:
     plan = OmegaConf.to_container(cfg.profile.converge, resolve=True) if "converge" in cfg.profile else None
     if not isinstance(plan, dict):
         raise ConfigError(f"config key {KEY}: the profile {value(cfg, 'profile.name')!r} has no converge plan")
-    unknown = set(plan) - {"seed", "max_epochs", "experiments"}
+    unknown = set(plan) - {"seed", "max_epochs", "experiments", "epoch_ceilings"}
     if unknown:
-        raise ConfigError(f"config key {KEY}.{sorted(unknown)[0]}: unknown (known: seed, max_epochs, experiments)")
+        raise ConfigError(
+            f"config key {KEY}.{sorted(unknown)[0]}: unknown (known: seed, max_epochs, experiments, epoch_ceilings)"
+        )
     experiments = plan.get("experiments")
     if not isinstance(experiments, list) or not experiments or not all(isinstance(e, str) for e in experiments):
         raise ConfigError(f"config key {KEY}.experiments: expected a list of experiment names, got {experiments!r}")
+    max_epochs = _whole(plan.get("max_epochs"), "max_epochs", 1)
     return ConvergePlan(
-        _whole(plan.get("seed", 0), "seed", 0), _whole(plan.get("max_epochs"), "max_epochs", 1), list(experiments)
+        _whole(plan.get("seed", 0), "seed", 0), max_epochs, list(experiments), _ceilings(plan, experiments, max_epochs)
     )
+
+
+def _ceilings(plan: dict[str, Any], experiments: list[str], max_epochs: int) -> dict[str, int]:
+    raw = plan.get("epoch_ceilings") or {}
+    if not isinstance(raw, dict):
+        raise ConfigError(f"config key {KEY}.epoch_ceilings: expected a mapping experiment -> epochs, got {raw!r}")
+    ceilings = {}
+    for experiment, epochs in raw.items():
+        key = f"epoch_ceilings.{experiment}"
+        if experiment not in experiments:
+            raise ConfigError(f"config key {KEY}.{key}: not one of the experiments {experiments}")
+        ceilings[str(experiment)] = _whole(epochs, key, 1)
+        if epochs > max_epochs:
+            raise ConfigError(f"config key {KEY}.{key}: {epochs} is above max_epochs ({max_epochs})")
+    return ceilings
 
 
 def learned_methods_by_experiment(
@@ -178,9 +204,10 @@ def convergence_rows(
                 "experiment": experiment,
                 "training_run": fact.run_id,
                 "epochs_run": fact.epochs_run,
+                "max_epochs": plan.ceiling(experiment),
                 "best_epoch": fact.best_epoch,
                 "stopped_early": fact.stopped_early,
-                "reached_max_epochs": (not fact.stopped_early) and fact.epochs_run >= plan.max_epochs,
+                "reached_max_epochs": (not fact.stopped_early) and fact.epochs_run >= plan.ceiling(experiment),
                 "best_relative_score": fact.best_relative_score,
                 "ate_rmse_none_mm": ate(name, "none"),
                 "rpe_t_40_mm": rpe_of(name),
@@ -209,12 +236,18 @@ def _flag(x: bool | None) -> str:
     return "–" if x is None else ("yes" if x else "**no**")
 
 
+def _ceilings_text(plan: ConvergePlan) -> str:
+    lower = ", ".join(f"{e} {n}" for e, n in plan.epoch_ceilings.items())
+    return f"{plan.max_epochs} epochs" + (f" ({lower}: what the profile's wall-clock affords)" if lower else "")
+
+
 def convergence_markdown(rows: pd.DataFrame, plan: ConvergePlan, study: str, ref_mm: float, command: str) -> str:
-    rpe, zero = rows.columns[9], rows.columns[11]
+    rpe = next(c for c in rows.columns if c.startswith("rpe_t_"))
+    zero = next(c for c in rows.columns if c.startswith("zero_motion_rpe_t_"))
     header = [
         "method",
         "training run",
-        "epochs run",
+        "epochs run (ceiling)",
         "best epoch",
         "stopped early",
         "relative score (val, 2 = mean motion)",
@@ -228,7 +261,7 @@ def convergence_markdown(rows: pd.DataFrame, plan: ConvergePlan, study: str, ref
         [
             f"`{r['method']}`",
             f"`{r['training_run'][:8]}`",
-            str(r["epochs_run"]),
+            f"{r['epochs_run']} ({r['max_epochs']})",
             str(r["best_epoch"]),
             "yes" if r["stopped_early"] else ("**no: reached the maximum**" if r["reached_max_epochs"] else "no"),
             _cell(r["best_relative_score"], 3),
@@ -245,7 +278,7 @@ def convergence_markdown(rows: pd.DataFrame, plan: ConvergePlan, study: str, ref
             f"# Every learned method at its best (study `{study}`, seed {plan.seed})",
             "",
             f"Made by `{command}`. Each method trained with make reproduce's recipe until its beta-free validation "
-            f"score had not improved for the profile's patience, at most {plan.max_epochs} epochs; evaluated from "
+            f"score had not improved for the profile's patience, at most {_ceilings_text(plan)}; evaluated from "
             "its best checkpoint with the trivial baselines on the test organs (`report.md` beside this file has "
             "the full tables, the verdicts' sign tests and the learning curves). Relative score: the best "
             "validation loss over the mean-motion predictor's, times 2 (lower is better). One training seed.",
@@ -283,8 +316,9 @@ def converge(profile: str, stages: dict[str, list[str]] | None = None, command: 
         generate.run(compose_config("generate", [f"profile={profile}", *stages["generate"]]))
     trainings: dict[str, dict[str, Any]] = {}
     for number, experiment in enumerate(plan.experiments, start=2):
-        step(number, total, f"train {experiment}, seed {plan.seed}, up to {plan.max_epochs} epochs")
-        overrides = [f"experiment={experiment}", f"profile.train.epochs={plan.max_epochs}", f"seed={plan.seed}"]
+        ceiling = plan.ceiling(experiment)
+        step(number, total, f"train {experiment}, seed {plan.seed}, up to {ceiling} epochs")
+        overrides = [f"experiment={experiment}", f"profile.train.epochs={ceiling}", f"seed={plan.seed}"]
         with clock.stage(f"train {experiment}"):
             trainings[experiment] = train.run(compose_config("train", [*base, *stages["train"], *overrides]))
         mark_converge(trainings[experiment], study)

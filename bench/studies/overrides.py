@@ -18,7 +18,8 @@ def route_overrides(argv: list[str], extra: tuple[str, ...] = ()) -> tuple[str, 
 
     profile=NAME (default cpu) and the SHARED_KEYS go to every stage; `train.KEY=V`, `evaluate.KEY=V`,
     `report.KEY=V` and `generate.KEY=V` go to that stage only (as KEY=V); keys under a prefix of `extra` (a
-    driver's own plan, e.g. profile.ablation) go to training, whose composed config the driver reads."""
+    driver's own plan, e.g. profile.ablation; Hydra's `+key=value` too) go to training, whose composed config
+    the driver reads."""
     profile = "cpu"
     stages: dict[str, list[str]] = {"generate": [], "train": [], "evaluate": [], "report": []}
     for arg in argv:
@@ -31,7 +32,7 @@ def route_overrides(argv: list[str], extra: tuple[str, ...] = ()) -> tuple[str, 
         elif key == SEEDS_KEY:
             stages["train"].append(arg)  # read back by training_seeds from the composed train config
             stages["evaluate"].append(arg)
-        elif any(key == prefix or key.startswith(prefix + ".") for prefix in extra):
+        elif any(bare == prefix or bare.startswith(prefix + ".") for bare in [key.lstrip("+~")] for prefix in extra):
             stages["train"].append(arg)
         elif key in SHARED_KEYS:
             for name in ("train", "evaluate", "report") if key == "tracking.uri" else ("generate", "train", "evaluate"):

@@ -38,6 +38,7 @@ converge:                 # make converge: every learned method trained until va
   seed: 0
   max_epochs: 96
   experiments: [real_endovo, sim_endovo, googlenet, resnet50]
+  epoch_ceilings: {}       # experiment: a lower maximum of epochs (bench/studies/converge.py)
 ablation:                 # make ablation: the suite-wide departures from the paper, each on its own
                           # (docs/studies.md "make ablation")
   seed: 0

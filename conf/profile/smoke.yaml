@@ -37,6 +37,7 @@ converge:                 # make converge at this profile (tests): two methods, 
   seed: 0
   max_epochs: 3
   experiments: [real_endovo, googlenet]
+  epoch_ceilings: {}       # experiment: a lower maximum of epochs (bench/studies/converge.py)
 ablation:                 # make ablation at this profile (tests): one evaluation-only and one trained change
   seed: 0
   run: null
