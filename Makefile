@@ -76,6 +76,9 @@ motion-signal: $(STAMP) ## How much motion a linear model on optical flow predic
 profile: $(STAMP) ## Where the time goes: one training epoch and one learned method's evaluation at PROFILE, profiled -> results/profile/
 	$(BIN)/python -m bench.speed.profile --profile $(PROFILE) $(ARGS)
 
+gpu-check: $(STAMP) ## Paper-profile training throughput and memory on one CUDA GPU, fp32 / bf16 / channels_last (a few minutes; without CUDA: says so, exits 0) -> results/gpu-check/
+	$(BIN)/python -m bench.speed.gpu_check $(ARGS)
+
 bench-sim: $(STAMP) ## Simulator frames per second at 128x128 and 250x250 -> results/bench-sim/
 	$(BIN)/python -m bench.speed.simulator $(ARGS)
 
@@ -117,4 +120,4 @@ JOBS ?= 1
 sweep-beta: $(STAMP) ## Train EXPERIMENT at PROFILE for each loss.beta of BETAS (1,10,100,1000,auto), evaluate each -> results/sweep-beta/ (JOBS>1: parallel, via a local mlflow server)
 	$(BIN)/python -m bench.studies.beta_sweep --profile $(PROFILE) --experiment $(EXPERIMENT) --betas $(BETAS) --jobs $(JOBS) $(ARGS)
 
-.PHONY: help setup lint test test-full generate train reproduce ablation converge robustness export-onnx evaluate report ui bench-train bench-latency profile motion-signal bench-sim figures fuzz clean clean-data mlflow-server browser sweep-beta
+.PHONY: help setup lint test test-full generate train reproduce ablation converge robustness export-onnx evaluate report ui bench-train bench-latency gpu-check profile motion-signal bench-sim figures fuzz clean clean-data mlflow-server browser sweep-beta

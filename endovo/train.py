@@ -301,16 +301,24 @@ def train_step(
     weight: float = 1.0,
     ctx: distributed.Context | None = None,
     window_weight: float = 0.0,
+    autocast_dtype: torch.dtype | None = None,
 ) -> tuple[float, float, float]:
     """One optimisation step over a batch of windows (BPTT through the window); returns (loss, loss_t, loss_q).
 
     A non-finite loss is returned without stepping, so the weights stay those of the last good step. In a
     job (`ctx`), `weight` scales this rank's loss for the gradient (distributed.shard_weight), and a non-finite
-    loss on any rank makes every rank skip the step and return NaN.
+    loss on any rank makes every rank skip the step and return NaN. `autocast_dtype` (e.g. torch.bfloat16) runs
+    the forward pass under torch.autocast (mixed precision, as bench/speed/gpu_check.py measures); the loss and
+    the optimiser step stay in float32. None (the default): no autocast at all.
     """
     pairs = network_input(batch["rgbd"].to(device), mean)
     target = scale_translation(batch["relative_pose"].to(device), translation_scale)
-    pred, _ = model(pairs)
+    if autocast_dtype is None:
+        pred, _ = model(pairs)
+    else:
+        with torch.autocast(device.type, dtype=autocast_dtype):
+            pred, _ = model(pairs)
+        pred = pred.float()
     total, loss_t, loss_q = pose_loss(pred, target, beta)
     if window_weight > 0:  # the reported loss_t / loss_q stay the pairs' (beta = auto and the logs use them)
         total = total + window_weight * window_loss(pred, target, beta)[0]
