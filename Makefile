@@ -90,6 +90,11 @@ FUZZ_EXAMPLES ?= 2000
 fuzz: $(STAMP) ## Property-based fuzzing of every file reader, FUZZ_EXAMPLES (2000) generated inputs each -> results/fuzz/ (fails on any defect)
 	$(BIN)/python -m bench.diagnostics.fuzz --examples $(FUZZ_EXAMPLES) $(ARGS)
 
+FAULT_TRIALS ?= 10
+
+faults: $(STAMP) ## SIGKILL / SIGTERM at random moments of generate, train, evaluate, report, export (smoke), FAULT_TRIALS (10) per stage and signal, each rerun and checked -> results/faults/ (fails on any defect)
+	$(BIN)/python -m bench.diagnostics.faults --trials $(FAULT_TRIALS) $(ARGS)
+
 clean: ## Remove the virtual environment, caches and Hydra outputs (keeps ./data)
 	rm -rf $(VENV) outputs multirun .pytest_cache build dist *.egg-info
 	find . -name __pycache__ -type d -prune -exec rm -rf {} +
@@ -120,4 +125,4 @@ JOBS ?= 1
 sweep-beta: $(STAMP) ## Train EXPERIMENT at PROFILE for each loss.beta of BETAS (1,10,100,1000,auto), evaluate each -> results/sweep-beta/ (JOBS>1: parallel, via a local mlflow server)
 	$(BIN)/python -m bench.studies.beta_sweep --profile $(PROFILE) --experiment $(EXPERIMENT) --betas $(BETAS) --jobs $(JOBS) $(ARGS)
 
-.PHONY: help setup lint test test-full generate train reproduce ablation converge robustness export-onnx evaluate report ui bench-train bench-latency gpu-check profile motion-signal bench-sim figures fuzz clean clean-data mlflow-server browser sweep-beta
+.PHONY: help setup lint test test-full generate train reproduce ablation converge robustness export-onnx evaluate report ui bench-train bench-latency gpu-check profile motion-signal bench-sim figures fuzz faults clean clean-data mlflow-server browser sweep-beta
