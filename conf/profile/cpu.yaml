@@ -52,12 +52,12 @@ converge:                 # make converge: every learned method trained until va
   max_epochs: 96          # the ceiling; early stopping on the beta-free score after train.patience epochs
   experiments: [real_endovo, sim_endovo, googlenet, googlenet_grid4, resnet50, resnet50_grid4]  # *_grid4: the pooling hypothesis
   epoch_ceilings:         # lower maxima where 96 epochs would not fit a session on 2 cores (idle: GoogLeNet about
-                          # 45 s an epoch, ResNet50 about 90, against realEndoVO's 20): the table marks a method
-                          # that reaches its ceiling
-    googlenet: 32
-    googlenet_grid4: 32
-    resnet50: 24
-    resnet50_grid4: 24
+                          # 85 s an epoch, 47 pairs/s, against realEndoVO's 20 s): the table marks a method that
+                          # reaches its ceiling. 16 epochs: where realEndoVO had left mean motion (score 1.69)
+    googlenet: 16
+    googlenet_grid4: 16
+    resnet50: 8
+    resnet50_grid4: 8
 ablation:                 # make ablation: each departure of this recipe from the paper, on its own
                           # (docs/studies.md "make ablation")
   seed: 0                 # make reproduce's seed-0 final-recipe run (same store) is reused, not trained again
