@@ -25,3 +25,20 @@ def test_batch_statistics_mode_uses_the_batch_and_keeps_the_running_statistics()
     model.eval()
     with torch.inference_mode():
         assert not torch.allclose(model(x).mean(dim=(0, 2, 3)), model[1].bias, atol=1e-1)  # running statistics
+
+
+def test_head_activity_sees_a_collapsed_regressor() -> None:
+    from baselines.cnn_regressors import PairPoseRegressor
+    from bench.diagnostics.starvation import head_activity
+
+    torch.manual_seed(0)
+    backbone = nn.Sequential(nn.Conv2d(8, 4, 3), nn.AdaptiveAvgPool2d(1), nn.Flatten())
+    model = PairPoseRegressor(backbone, 4, 16, 0.5)
+    data = [{"rgbd": torch.rand(3, 4, 16, 16)} for _ in range(8)]
+    mean = torch.zeros(4)
+    active, spread = head_activity(model, data, mean, 4)
+    assert 0 < active <= 1 and spread > 0
+    with torch.no_grad():
+        model.fc[0].bias.fill_(-1e6)  # every ReLU unit of the head off for every input: a constant prediction
+    assert head_activity(model, data, mean, 4)[0] == 0.0
+    assert all(v != v for v in head_activity(nn.Linear(2, 2), data, mean, 4))  # not a CNN regressor: NaN

@@ -11,13 +11,17 @@ summed: 2 = mean motion) and the R^2 of forward translation (tz) and yaw (qy). R
 - training score near 2 as well: the optimisation never fitted the data (learning rate, budget, depth);
 - training score well below 2, validation near 2: it fitted and did not generalise;
 - batch-statistics score well below the running-statistics one: the BatchNorm running statistics are the
-  defect, not the network.
+  defect, not the network;
+- for the CNN regressors, few of the head's ReLU units ever on and backbone features that barely vary from
+  pair to pair: the network has collapsed to a constant prediction (the mean motion).
 Writes results/cnn-diagnosis/starvation.{csv,md}.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -27,7 +31,7 @@ import pandas as pd
 import torch
 from mlflow import MlflowClient
 from torch import nn
-from torch.utils.data import Subset
+from torch.utils.data import DataLoader, Subset
 
 from bench.config import compose_config
 from bench.data.location import data_root as configured_data_root
@@ -39,12 +43,25 @@ from bench.stages.model_registry import load_trained_model
 from bench.tracking import schema
 from bench.tracking.runs import tracking_uri
 from endovo.atomic import write_text_atomically
-from endovo.preprocess import RGBDWindows
+from endovo.preprocess import RGBDWindows, network_input
 from endovo.train import dataset_targets, mean_motion
 from endovo.validation import constant_prediction_loss, evaluate_loss
 
 BN_MODES = ("running statistics", "batch statistics")
-COLUMNS = ("run", "method", "split", "batchnorm", "relative_score", "loss_t", "loss_q", "r2_tz", "r2_qy")
+COLUMNS = (
+    "run",
+    "method",
+    "split",
+    "batchnorm",
+    "relative_score",
+    "loss_t",
+    "loss_q",
+    "r2_tz",
+    "r2_qy",
+    "fc_units_active",
+    "feature_spread",
+)
+ACTIVITY_BATCHES = 4
 
 
 class WithBatchStatistics(nn.Module):
@@ -83,6 +100,29 @@ def score(model: nn.Module, data, state: dict, batchnorm: str, batch_size: int, 
     }
 
 
+def head_activity(model: nn.Module, data, mean: torch.Tensor, batch_size: int) -> tuple[float, float]:
+    """For a CNN regressor (baselines/cnn_regressors.py: backbone, then fc = Linear, ReLU, Dropout): the fraction
+    of the fc layer's ReLU units that are on for at least one pair, and the spread of the backbone's features
+    over the pairs (their standard deviation over their mean magnitude). A network whose units are all off, or
+    whose features no longer depend on the input, predicts a constant: the mean motion. NaN for other models."""
+    fc = getattr(model, "fc", None)
+    if not isinstance(fc, nn.Sequential) or not isinstance(fc[0], nn.Linear):
+        return math.nan, math.nan
+    model.eval()
+    on, features = None, []
+    loader = DataLoader(data, batch_size=batch_size, shuffle=False)
+    with torch.inference_mode():
+        for batch in itertools.islice(loader, ACTIVITY_BATCHES):
+            pairs = network_input(batch["rgbd"], mean)
+            found = torch.flatten(model.backbone(pairs.reshape(-1, *pairs.shape[2:])), 1)
+            active = (fc[0](found) > 0).any(0)
+            on = active if on is None else on | active
+            features.append(found)
+    stacked = torch.cat(features)
+    spread = float((stacked.std(0) / stacked.abs().mean(0).clamp_min(1e-12)).mean())
+    return float(on.float().mean()), spread
+
+
 def diagnose(uri: str, run_id: str, profile: str, train_windows: int, work: Path) -> list[dict]:
     client = MlflowClient(uri)
     run = client.get_run(run_id)
@@ -106,6 +146,10 @@ def diagnose(uri: str, run_id: str, profile: str, train_windows: int, work: Path
         baseline = constant_prediction_loss(data, motion, 1.0, float(state["translation_scale"]))[1:]
         for batchnorm in BN_MODES:
             found = score(model, data, state, batchnorm, batch_size, baseline)
+            if batchnorm == BN_MODES[0]:
+                found["fc_units_active"], found["feature_spread"] = head_activity(
+                    model, data, torch.as_tensor(state["mean"]), batch_size
+                )
             rows.append(
                 {"run": run_id, "method": run.data.tags.get(schema.TAG_METHOD), "split": split, "batchnorm": batchnorm}
                 | found
@@ -115,7 +159,17 @@ def diagnose(uri: str, run_id: str, profile: str, train_windows: int, work: Path
 
 
 def markdown(rows: pd.DataFrame, command: str) -> str:
-    header = ["method", "training run", "split", "BatchNorm", "relative score (2 = mean motion)", "R² tz", "R² qy"]
+    header = [
+        "method",
+        "training run",
+        "split",
+        "BatchNorm",
+        "relative score (2 = mean motion)",
+        "R² tz",
+        "R² qy",
+        "fc units ever on",
+        "feature spread",
+    ]
     body = [
         [
             f"`{r['method']}`",
@@ -125,6 +179,8 @@ def markdown(rows: pd.DataFrame, command: str) -> str:
             f"{r['relative_score']:.3f}",
             f"{r['r2_tz']:.3f}",
             f"{r['r2_qy']:.3f}",
+            "–" if pd.isna(r["fc_units_active"]) else f"{r['fc_units_active']:.3f}",
+            "–" if pd.isna(r["feature_spread"]) else f"{r['feature_spread']:.3f}",
         ]
         for r in rows.to_dict("records")
     ]

@@ -50,14 +50,16 @@ converge:                 # make converge: every learned method trained until va
                           # (docs/studies.md "make converge")
   seed: 0
   max_epochs: 96          # the ceiling; early stopping on the beta-free score after train.patience epochs
-  experiments: [real_endovo, sim_endovo, googlenet, googlenet_grid4, resnet50, resnet50_grid4]  # *_grid4: the pooling hypothesis
+  experiments: [real_endovo, sim_endovo, googlenet, googlenet_grid4, resnet50]  # googlenet_grid4: the pooling hypothesis
+                          # (resnet50_grid4 is the same test on ResNet50: python -m bench.studies.converge
+                          # 'profile.converge.experiments=[resnet50_grid4]' '+profile.converge.epoch_ceilings.resnet50_grid4=8';
+                          # left out of the cpu study for its 35 minutes, docs/results.md "make converge on the cpu profile")
   epoch_ceilings:         # lower maxima where 96 epochs would not fit a session on 2 cores (idle: GoogLeNet about
-                          # 85 s an epoch, 47 pairs/s, against realEndoVO's 20 s): the table marks a method that
+                          # 110 s an epoch, 40 pairs/s, against realEndoVO's 20 s): the table marks a method that
                           # reaches its ceiling. 16 epochs: where realEndoVO had left mean motion (score 1.69)
     googlenet: 16
     googlenet_grid4: 16
     resnet50: 8
-    resnet50_grid4: 8
 ablation:                 # make ablation: each departure of this recipe from the paper, on its own
                           # (docs/studies.md "make ablation")
   seed: 0                 # make reproduce's seed-0 final-recipe run (same store) is reused, not trained again
