@@ -37,8 +37,9 @@ def test_the_plan_is_read_from_the_profile_and_checked() -> None:
 def test_an_epoch_ceiling_lowers_one_experiments_maximum_and_is_checked() -> None:
     plan = plan_of("+profile.converge.epoch_ceilings.googlenet=2")
     assert (plan.ceiling("googlenet"), plan.ceiling("real_endovo")) == (2, 3)
-    with pytest.raises(ConfigError, match=r"epoch_ceilings\.resnet50: not one of the experiments"):
-        plan_of("+profile.converge.epoch_ceilings.resnet50=2")
+    assert plan_of("+profile.converge.epoch_ceilings.resnet50=2").ceiling("resnet50") == 2  # kept, unused
+    with pytest.raises(ConfigError, match=r"epoch_ceilings\.resnet5: no such experiment \(conf/experiment/: "):
+        plan_of("+profile.converge.epoch_ceilings.resnet5=2")
     with pytest.raises(ConfigError, match=r"epoch_ceilings\.googlenet: 4 is above max_epochs \(3\)"):
         plan_of("+profile.converge.epoch_ceilings.googlenet=4")
     with pytest.raises(ConfigError, match=r"epoch_ceilings\.googlenet: expected a whole number >= 1"):

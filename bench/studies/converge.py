@@ -29,6 +29,7 @@ from baselines.trivial import TRIVIAL_METHODS
 from bench.config import ConfigError, compose_config, value
 from bench.console import done_line, shown, step
 from bench.failures import user_errors_exit
+from bench.paths import CONFIG_DIR
 from bench.report.build import ReportResult
 from bench.report.markdown import markdown_table
 from bench.report.tables import curve_column
@@ -103,10 +104,11 @@ def _ceilings(plan: dict[str, Any], experiments: list[str], max_epochs: int) -> 
     if not isinstance(raw, dict):
         raise ConfigError(f"config key {KEY}.epoch_ceilings: expected a mapping experiment -> epochs, got {raw!r}")
     ceilings = {}
+    known = sorted(p.stem for p in (CONFIG_DIR / "experiment").glob("*.yaml"))
     for experiment, epochs in raw.items():
         key = f"epoch_ceilings.{experiment}"
-        if experiment not in experiments:
-            raise ConfigError(f"config key {KEY}.{key}: not one of the experiments {experiments}")
+        if experiment not in known:  # a ceiling of an experiment the plan leaves out is kept for when it is in
+            raise ConfigError(f"config key {KEY}.{key}: no such experiment (conf/experiment/: {', '.join(known)})")
         ceilings[str(experiment)] = _whole(epochs, key, 1)
         if epochs > max_epochs:
             raise ConfigError(f"config key {KEY}.{key}: {epochs} is above max_epochs ({max_epochs})")
