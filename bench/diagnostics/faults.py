@@ -21,8 +21,6 @@ message says) exits 0, no MLflow run left RUNNING, and the rerun's outputs equal
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 import os
 import random
 import shutil
@@ -34,6 +32,8 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+
+import pandas as pd
 
 from bench.diagnostics.fault_injection.stages import STAGE_NAMES, STAGES, Stage
 from bench.diagnostics.fault_injection.trial import RUN_TIMEOUT_S, TrialResult, differences, restore, run_trial
@@ -132,14 +132,6 @@ def row_of(result: TrialResult) -> dict[str, object]:
     }
 
 
-def csv_text(rows: list[dict[str, object]]) -> str:
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=COLUMNS, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(rows)
-    return buffer.getvalue()
-
-
 def summary_markdown(
     rows: list[dict[str, object]], references: dict[str, Reference], command: str, minutes: float, loads: tuple
 ) -> str:
@@ -219,7 +211,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         references = {name: references[name] for name in stages}
     minutes = (time.monotonic() - started) / 60
     args.out.mkdir(parents=True, exist_ok=True)
-    write_text_atomically(args.out / "faults.csv", csv_text(rows))
+    write_text_atomically(args.out / "faults.csv", pd.DataFrame(rows, columns=list(COLUMNS)).to_csv(index=False))
     loads = (load_before, os.getloadavg()[0])
     write_text_atomically(args.out / "README.md", summary_markdown(rows, references, command, minutes, loads))
     defects = sum(r["outcome"] == "defect" for r in rows)
