@@ -20,6 +20,8 @@ NOT_USER_ERRORS = {
     "as that sequence's failure (the method's result, not an input)",
     "baselines.rgbd_odometry_worker.OdometryError": "Open3D raising on one frame pair, caught in the worker and "
     "recorded as that sequence's failure (the method's result, not an input)",
+    "bench.diagnostics.faults.ReferenceFailed": "make faults' own stage failing uninterrupted: the harness cannot "
+    "run (a defect of the suite), reported with the stage's stderr and exit 1",
 }
 
 
